@@ -20,8 +20,8 @@ from pathlib import Path
 
 from _machine import command_line, machine_line
 
-from bridge.logs import read_log
-from bridge.replay import ReplayOptions, replay_log
+from bridge.logs.readers import read_log
+from bridge.offline.replay import ReplayOptions, replay_log
 from estimator.mapping import occupancy_grid_mapping
 from estimator.maps import OccupancyGrid
 

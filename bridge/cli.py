@@ -3,7 +3,7 @@
 Every flag maps to one field of :class:`~bridge.config.BridgeConfig` (its ``dest`` is the dotted
 field name); flags not given leave the TOML file's value (``--config``) or the default in place.
 
-Subcommands ``sim`` and ``run`` are the service (bridge/sim.py, bridge/service.py). Other tools
+Subcommands ``sim`` and ``run`` are the service (bridge/service/sim.py, bridge/service/core.py). Other tools
 plug in without editing this file: a module ``bridge/cmd_<name>.py`` that defines ``HELP: str``,
 ``add_arguments(parser)`` and ``main(args, config) -> int`` becomes ``tb3-bridge <name>``
 (``<name>`` with ``_`` shown as ``-``). For ``replay``, whose flags of DESIGN.md are declared here,
@@ -448,7 +448,7 @@ def _version() -> str:
 
 def _service(command: str) -> Callable[[BridgeConfig], int] | None:
     """The entry point of ``sim``/``run``, or None while that module has not landed."""
-    module, func = {"sim": ("bridge.sim", "run_sim"), "run": ("bridge.app", "run_bridge")}[command]
+    module, func = {"sim": ("bridge.service.sim", "run_sim"), "run": ("bridge.service.app", "run_bridge")}[command]
     if importlib.util.find_spec(module) is None:
         return None
     entry: Callable[[BridgeConfig], int] | None = getattr(

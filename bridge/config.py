@@ -186,7 +186,7 @@ class ReplaySettings:
 
 @dataclass(frozen=True, slots=True)
 class RecordSettings:
-    out: Path | None = None  # new rosbag2 (MCAP) of scans, odometry, IMU, poses (bridge/record.py)
+    out: Path | None = None  # new rosbag2 (MCAP) of scans, odometry, IMU, poses (bridge/logs/record.py)
     raw: Path | None = None  # directory for each serial port's raw bytes (firmware_sim/raw_replay)
 
 

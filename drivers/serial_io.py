@@ -183,7 +183,7 @@ class SerialLink:
 
 
 # Called with every link open_serial makes (before its first byte), and the baud rate:
-# `record --raw` sets the link's tap here to record every device's bytes (bridge/record.py).
+# `record --raw` sets the link's tap here to record every device's bytes (bridge/logs/record.py).
 link_opened_hook: Callable[[SerialLink, int], None] | None = None
 
 

@@ -1,6 +1,6 @@
 """Play recorded device byte streams back onto PTYs (``python -m firmware_sim --replay-raw DIR``).
 
-``tb3-bridge sim|run --record-raw DIR`` (bridge/record.py, RawRecorder) writes one file per
+``tb3-bridge sim|run --record-raw DIR`` (bridge/logs/record.py, RawRecorder) writes one file per
 serial device, ``DIR/<device>.tb3raw``; this module is the other end: every file becomes a
 PTY whose symlink is ``<link dir>/<device>``, and the bytes the device sent (RAW_RX records)
 are written to it at their original pace, so a bridge can be run against a real robot's

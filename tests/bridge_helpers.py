@@ -11,7 +11,7 @@ from contextlib import contextmanager
 import pytest
 import zenoh
 
-from bridge.zenoh_io import close_session, loopback_config, open_session, open_sessions
+from bridge.net.zenoh_io import close_session, loopback_config, open_session, open_sessions
 
 
 def free_port() -> int:
@@ -70,7 +70,7 @@ def wait_for_sync(
 
 @pytest.fixture
 def no_zenoh_leaks() -> Iterator[None]:
-    """Fail a test that leaves a Zenoh session of bridge.zenoh_io open."""
+    """Fail a test that leaves a Zenoh session of bridge.net.zenoh_io open."""
     before = set(map(id, open_sessions()))
     yield
     leaked = [s for s in open_sessions() if id(s) not in before]

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from bridge.cli import main as cli_main
-from bridge.poses import read_poses_csv
+from bridge.logs.poses import read_poses_csv
 from estimator.evaluation import read_relations, relation_errors
 
 ACES = Path(__file__).resolve().parents[1] / "data" / "logs" / "aces"

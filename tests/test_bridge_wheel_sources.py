@@ -114,7 +114,7 @@ def _zenoh(port: int) -> list[str]:
 # -- 1. tb3-bridge sim --encoders can localizes as well as the OpenCR path ---------------------------
 
 
-SIM_S = 25  # the summary's RMS leaves out the first 10 s (bridge.sim.SETTLE_S): 15 s of tracking
+SIM_S = 25  # the summary's RMS leaves out the first 10 s (bridge.service.sim.SETTLE_S): 15 s of tracking
 
 
 def _sim(encoders: str, port: int) -> list[str]:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.logs import LogError, read_log
+from bridge.logs.readers import LogError, read_log
 
 ACES = Path(__file__).resolve().parents[1] / "data" / "logs" / "aces"
 

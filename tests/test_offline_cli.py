@@ -15,7 +15,7 @@ import pytest
 
 from bridge.cli import main as cli_main
 from bridge.config import load_config
-from bridge.poses import PoseTrack, write_poses_csv
+from bridge.logs.poses import PoseTrack, write_poses_csv
 from estimator.maps import load_map
 from estimator.raycast import make_ray_caster
 from estimator.sensors import BeamModelParams, sample_beam_range_finder_model
@@ -26,7 +26,7 @@ from tests.test_replay import LASER, _record_synthetic, room, synthetic_log, tru
 def _matplotlib_fonts(tmp_path_factory: pytest.TempPathFactory) -> None:
     """matplotlib keeps the font files it has used open for the whole process; opening them
     here, before the per-test descriptor check starts, keeps that from looking like a leak."""
-    from bridge.offline import plot_trajectories
+    from bridge.offline.tools import plot_trajectories
 
     track = PoseTrack(np.array([0.0, 1.0]), np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 0.0]]))
     plot_trajectories(tmp_path_factory.mktemp("mpl") / "warm.png", track, track, room())

@@ -1,4 +1,4 @@
-"""bridge.payloads: the JSON payloads of DESIGN.md and validation of untrusted inbound commands."""
+"""bridge.net.payloads: the JSON payloads of DESIGN.md and validation of untrusted inbound commands."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.payloads import (
+from bridge.net.payloads import (
     MAX_INBOUND_BYTES,
     CmdVel,
     InboundCounters,

@@ -16,9 +16,9 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 import drivers.serial_io as serial_io
-from bridge.logs import read_log
-from bridge.record import RawRecorder, Recorder, RecorderError
-from bridge.ros2 import typestore
+from bridge.logs.readers import read_log
+from bridge.logs.record import RawRecorder, Recorder, RecorderError
+from bridge.net.ros2 import typestore
 from drivers.opencr.driver import ImuSample
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
@@ -261,7 +261,7 @@ def test_sim_record_then_replay_reproduces_the_online_poses(tmp_path: Path) -> N
     """Issue 7 §6: `tb3-bridge sim --record`, then `replay` on the recording: with the sim's
     seed the very same poses (the odometry the service used per scan is in the bag); with
     another seed, the same trajectory within the filter's own spread."""
-    from bridge.replay import ReplayOptions, replay_log
+    from bridge.offline.replay import ReplayOptions, replay_log
     from estimator.maps import builtin_map_path, load_map
     from tests.bridge_helpers import free_port
 

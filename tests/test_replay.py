@@ -12,9 +12,9 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from bridge.cli import main as cli_main
-from bridge.logs import LogScan, RobotLog
-from bridge.record import Recorder
-from bridge.replay import (
+from bridge.logs.readers import LogScan, RobotLog
+from bridge.logs.record import Recorder
+from bridge.offline.replay import (
     PoseTrack,
     Progress,
     ReplayError,
@@ -249,8 +249,8 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_offline_localizer_is_the_service_localizer_with_its_own_sensor_model() -> None:
     """Big maps get another ray caster, but the very same Localizer (and MCL config)."""
-    from bridge.localizer import Localizer
-    from bridge.replay import build_localizer
+    from bridge.offline.replay import build_localizer
+    from bridge.service.localizer import Localizer
 
     d = np.zeros((12, 12), dtype=np.int8)
     d[0, :] = d[-1, :] = d[:, 0] = d[:, -1] = 100

@@ -1,4 +1,4 @@
-"""bridge.ros2 / bridge.rmw_zenoh: CDR layouts (zenoh-ros2.md §3), key and token formats (§2)."""
+"""bridge.net.ros2 / bridge.net.rmw_zenoh: CDR layouts (zenoh-ros2.md §3), key and token formats (§2)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
 from zenoh.ext import Int64, z_serialize
 
-from bridge import ros2
-from bridge.payloads import CmdVel, PayloadError
-from bridge.rmw_zenoh import (
+from bridge.net import ros2
+from bridge.net.payloads import CmdVel, PayloadError
+from bridge.net.rmw_zenoh import (
     ATTACHMENT_SIZE,
     HASH_NOT_SUPPORTED,
     Attachment,
@@ -30,7 +30,7 @@ from bridge.rmw_zenoh import (
     topic_key,
     type_hash,
 )
-from bridge.ros2 import (
+from bridge.net.ros2 import (
     QOS_DEFAULT,
     QOS_LATCHED,
     QOS_SENSOR,

@@ -1,4 +1,4 @@
-"""bridge.app: signals, the map and initial pose defaults, the status line."""
+"""bridge.service.app: signals, the map and initial pose defaults, the status line."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import signal
 
 import pytest
 
-from bridge import app
 from bridge.config import load_config
-from bridge.payloads import InitialPoseCommand
+from bridge.net.payloads import InitialPoseCommand
+from bridge.service import app
 
 pytestmark = pytest.mark.timeout(30)
 

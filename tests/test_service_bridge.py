@@ -23,9 +23,9 @@ import zenoh
 from bridge_helpers import free_port, no_zenoh_leaks, wait_for
 
 from bridge.config import load_config
-from bridge.payloads import InitialPoseCommand
-from bridge.service import BridgeService
-from bridge.zenoh_io import close_session, loopback_config, open_session
+from bridge.net.payloads import InitialPoseCommand
+from bridge.net.zenoh_io import close_session, loopback_config, open_session
+from bridge.service.core import BridgeService
 from estimator.maps import builtin_map_path, load_map
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 

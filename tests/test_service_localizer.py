@@ -1,4 +1,4 @@
-"""bridge.localizer: odometry at any time, deskewing, and the per-scan MCL cycle."""
+"""bridge.service.localizer: odometry at any time, deskewing, and the per-scan MCL cycle."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from bridge.localizer import (
+from bridge.net.payloads import InitialPoseCommand
+from bridge.service.localizer import (
     INITIAL_POSE_COVARIANCE,
     Localizer,
     OdometryHistory,
     cov3_from_ros,
     deskew,
 )
-from bridge.payloads import InitialPoseCommand
 from drivers.samples import OdometrySample
 from estimator.maps import builtin_map_path, load_map
 from estimator.mcl import MCLConfig

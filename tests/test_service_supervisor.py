@@ -1,4 +1,4 @@
-"""bridge.supervisor: a failing driver is restarted with backoff and reported; fatal errors are not retried.
+"""bridge.service.supervisor: a failing driver is restarted with backoff and reported; fatal errors are not retried.
 
 The drivers here are small stand-ins (the real ones only fail this way through bugs); the real
 drivers' own reconnects are exercised in tests/test_service_bridge.py.
@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from bridge.supervisor import Supervised
+from bridge.service.supervisor import Supervised
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -28,8 +28,8 @@ import zenoh
 from bridge_helpers import free_port, wait_for_sync
 from rosbags.typesys import Stores, get_typestore
 
-from bridge.rmw_zenoh import Attachment
-from bridge.ros2 import encode_twist
+from bridge.net.rmw_zenoh import Attachment
+from bridge.net.ros2 import encode_twist
 from estimator.maps import builtin_map_path
 from firmware_sim.patrol import default_patrol
 

@@ -1,4 +1,4 @@
-"""bridge.zenoh_io over real Zenoh on 127.0.0.1 (multicast and gossip off, a fresh port per test)."""
+"""bridge.net.zenoh_io over real Zenoh on 127.0.0.1 (multicast and gossip off, a fresh port per test)."""
 
 from __future__ import annotations
 
@@ -21,10 +21,10 @@ from rosbags.typesys import Stores, get_typestore
 from zenoh import ext
 
 from bridge.config import Ros2Settings, ZenohSettings
-from bridge.payloads import CmdVel, InitialPoseCommand
-from bridge.rmw_zenoh import ATTACHMENT_SIZE, Attachment
-from bridge.ros2 import encode_pose_with_covariance_stamped, encode_twist
-from bridge.zenoh_io import (
+from bridge.net.payloads import CmdVel, InitialPoseCommand
+from bridge.net.rmw_zenoh import ATTACHMENT_SIZE, Attachment
+from bridge.net.ros2 import encode_pose_with_covariance_stamped, encode_twist
+from bridge.net.zenoh_io import (
     Keys,
     ZenohIO,
     close_session,

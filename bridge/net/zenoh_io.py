@@ -29,11 +29,11 @@ import numpy as np
 import zenoh
 from zenoh import ext
 
-from bridge import payloads
 from bridge.config import Ros2Settings, ZenohSettings, validate_namespace
-from bridge.payloads import CmdVel, InboundCounters, InitialPoseCommand, PayloadError, ScanLike
-from bridge.rmw_zenoh import RmwZenohOutput
-from bridge.ros2 import BridgeOutput, GridLike, Ros2Output
+from bridge.net import payloads
+from bridge.net.payloads import CmdVel, InboundCounters, InitialPoseCommand, PayloadError, ScanLike
+from bridge.net.rmw_zenoh import RmwZenohOutput
+from bridge.net.ros2 import BridgeOutput, GridLike, Ros2Output
 
 __all__ = [
     "Keys",

@@ -11,7 +11,7 @@ Two key layouts carry the same bytes (zenoh-ros2.md §0.4):
   i.e. the ROS topic name without its leading ``/`` under the namespace (§2a). ``NS/odom``,
   ``NS/scan``, ``NS/cmd_vel`` and ``NS/initialpose`` already carry the JSON payloads of DESIGN.md,
   so those four ROS topics get a ``_ros`` suffix (:data:`TOPICS`); the others keep their names.
-- ``--ros2 rmw_zenoh`` (bridge/rmw_zenoh.py): rmw_zenoh's own keys, attachment and tokens (§2b).
+- ``--ros2 rmw_zenoh`` (bridge/net/rmw_zenoh.py): rmw_zenoh's own keys, attachment and tokens (§2b).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import zenoh
 from rosbags.typesys import Stores, get_typestore
 from zenoh import ext
 
-from bridge.payloads import (
+from bridge.net.payloads import (
     CmdVel,
     InitialPoseCommand,
     PayloadError,

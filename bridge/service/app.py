@@ -19,9 +19,9 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from bridge.config import BridgeConfig, InitialPose
-from bridge.payloads import InitialPoseCommand
-from bridge.service import FATAL_DEVICE_ERRORS, BridgeService
-from bridge.zenoh_io import ZenohSetupError, close_session, open_session
+from bridge.net.payloads import InitialPoseCommand
+from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
+from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService
 from estimator.maps import MapError, OccupancyGrid, builtin_map_path, load_map
 
 __all__ = [

@@ -1,5 +1,5 @@
 """The offline commands ``replay``, ``map-from-log`` and ``eval`` (docs/offline.md); ``calibrate``
-is in bridge/cmd_calibrate.py and uses the helpers here.
+is in bridge/offline/calibrate.py and uses the helpers here.
 
 Each command is ``add_*_arguments(parser)`` + ``run_*(args, config) -> exit status``; the
 ``bridge/cmd_*.py`` shims plug them into ``tb3-bridge`` (see bridge/cli.py). Errors a user
@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from bridge.config import BridgeConfig, parse_pose
-from bridge.logs import LogError, RobotLog, read_log
-from bridge.poses import PoseTrack, read_poses_csv, write_poses_csv
-from bridge.replay import (
+from bridge.logs.poses import PoseTrack, read_poses_csv, write_poses_csv
+from bridge.logs.readers import LogError, RobotLog, read_log
+from bridge.offline.replay import (
     DEFAULT_BEAMS,
     FIT_RADIUS_M,
     Progress,
@@ -231,7 +231,7 @@ def _report_replay(r: ReplayResult) -> None:
 
 
 def _write_pose_bag(path: Path, track: PoseTrack) -> None:
-    from bridge.record import Recorder
+    from bridge.logs.record import Recorder
 
     with Recorder(path) as rec:
         for k in range(len(track)):

@@ -13,7 +13,7 @@ What a ROS 2 machine running ``rmw_zenoh_cpp`` needs to see our topics:
 - type hashes: RIHS01 (Jazzy and later, computed by rosbags) or the literal
   ``TypeHashNotSupported`` for Humble (``--ros2-distro humble``; corroborated, UNCONFIRMED §2b).
 
-Topics use the TurtleBot3 names of bridge/ros2.py :data:`~bridge.ros2.TOPICS` under the ROS
+Topics use the TurtleBot3 names of bridge/net/ros2.py :data:`~bridge.net.ros2.TOPICS` under the ROS
 namespace of ``--ros2-namespace`` (root by default, so ``ros2 topic echo /amcl_pose`` works).
 """
 
@@ -29,7 +29,7 @@ from typing import Any
 
 import zenoh
 
-from bridge.ros2 import (
+from bridge.net.ros2 import (
     CMD_VEL,
     INITIALPOSE,
     TWIST,

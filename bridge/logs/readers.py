@@ -23,7 +23,7 @@ __all__ = ["ODOM_UPDATE_TOPIC", "SCAN_ODOM_TOPIC", "LogError", "LogScan", "Robot
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
-# Recordings made by the bridge (bridge/record.py) also carry, for every scan, the odometry
+# Recordings made by the bridge (bridge/logs/record.py) also carry, for every scan, the odometry
 # pose the estimator used for it (stamped at the scan's mid time) on this topic (+ namespace)
 SCAN_ODOM_TOPIC = "scan_odom"
 # ... and the estimator's odometry-only updates (while the lidar was down); both are logged at

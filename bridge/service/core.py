@@ -5,7 +5,7 @@ thread) → run → ordered shutdown (motors to cmd_vel 0, lidar 'e', Zenoh unde
 
 One scan's path: the lidar driver calls :meth:`BridgeService._on_scan` on the loop the moment
 the revolution's last packet arrived; the odometry pose at the middle of the revolution is read
-from :class:`~bridge.localizer.OdometryHistory`; the job goes to the estimator thread (a
+from :class:`~bridge.service.localizer.OdometryHistory`; the job goes to the estimator thread (a
 single-worker executor, so heartbeats and serial reads on the loop never wait for it); the
 result is published as ``NS/pose`` and the time from the last byte to the put is recorded.
 While no scan arrives for :data:`LIDAR_DOWN_S`, poses come from odometry alone.
@@ -28,11 +28,11 @@ import numpy as np
 import zenoh
 
 from bridge.config import BridgeConfig
-from bridge.localizer import Localizer, OdometryHistory, PoseResult
-from bridge.payloads import CmdVel, InitialPoseCommand
-from bridge.record import ServiceRecording
-from bridge.supervisor import Supervised
-from bridge.zenoh_io import ZenohIO
+from bridge.logs.record import ServiceRecording
+from bridge.net.payloads import CmdVel, InitialPoseCommand
+from bridge.net.zenoh_io import ZenohIO
+from bridge.service.localizer import Localizer, OdometryHistory, PoseResult
+from bridge.service.supervisor import Supervised
 from drivers.can.driver import CanWheelDriver
 from drivers.lds01 import RANGE_MAX_M as LDS01_RANGE_MAX_M
 from drivers.lds01 import LDS01Driver
@@ -129,7 +129,7 @@ class BridgeService:
         self._executor: ThreadPoolExecutor | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reported: dict[str, str | None] = {}
-        # --record / --record-raw (bridge/record.py); before the drivers open their ports
+        # --record / --record-raw (bridge/logs/record.py); before the drivers open their ports
         rec = config.record
         recording = rec.out is not None or rec.raw is not None
         self.recording = ServiceRecording(rec.out, rec.raw) if recording else None

@@ -22,7 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from bridge.app import (
+from bridge.config import BridgeConfig
+from bridge.net.payloads import InitialPoseCommand
+from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
+from bridge.service.app import (
     EXIT_DEVICE,
     EXIT_USAGE,
     FORCED_EXIT,
@@ -32,10 +35,7 @@ from bridge.app import (
     install_signal_handlers,
     load_grid,
 )
-from bridge.config import BridgeConfig
-from bridge.payloads import InitialPoseCommand
-from bridge.service import FATAL_DEVICE_ERRORS, BridgeService, PoseEvent, percentiles
-from bridge.zenoh_io import ZenohSetupError, close_session, open_session
+from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService, PoseEvent, percentiles
 from estimator.maps import MapError, builtin_map_path
 from firmware_sim.emulator import DEFAULT_START_POSE, EmulatedRobot, EmulatorConfig
 from firmware_sim.patrol import Patrol, default_patrol

@@ -1,7 +1,7 @@
 """The estimator side of the service: odometry history and MCL, scan by scan.
 
 No asyncio here. :class:`OdometryHistory` lives on the event loop (drivers feed it);
-:class:`Localizer` lives on the one estimator thread (bridge/service.py hands it every job
+:class:`Localizer` lives on the one estimator thread (bridge/service/core.py hands it every job
 through a single-worker executor, so scans and initial-pose requests are applied in order).
 
 Per revolution (issue 5 §1): the odometry pose at the scan's time (interpolated), one MCL
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.payloads import InitialPoseCommand
+from bridge.net.payloads import InitialPoseCommand
 from drivers.samples import OdometrySample
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig, MonteCarloLocalization

@@ -1,7 +1,7 @@
 """Offline localization on a recorded log (``tb3-bridge replay``), as fast as the machine allows.
 
 One pass over the log's scans in time order, through the service's own estimator cycle
-(bridge/localizer.py ``Localizer.scan_update``: predict with the odometry step, weight with
+(bridge/service/localizer.py ``Localizer.scan_update``: predict with the odometry step, weight with
 the beam model when the robot moved, resample when the ESS is low). Each scan is timed, as in
 the service, at the middle of its revolution, and the odometry pose there is interpolated
 between the two odometry messages around it — or, for a recording made by the bridge, read
@@ -24,10 +24,10 @@ from typing import IO, Any, Literal
 
 import numpy as np
 
-from bridge.localizer import Localizer, cov3_from_ros
-from bridge.logs import LogScan, RobotLog
-from bridge.payloads import InitialPoseCommand
-from bridge.poses import PoseTrack, read_poses_csv, write_poses_csv
+from bridge.logs.poses import PoseTrack, read_poses_csv, write_poses_csv
+from bridge.logs.readers import LogScan, RobotLog
+from bridge.net.payloads import InitialPoseCommand
+from bridge.service.localizer import Localizer, cov3_from_ros
 from estimator.evaluation import interpolate_poses
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig
@@ -127,7 +127,7 @@ def build_localizer(
     beam_model: Mapping[str, Any] | None = None,
     ray_caster: str = "auto",
 ) -> Localizer:
-    """The service's localizer (bridge/localizer.py), configured as the service configures it.
+    """The service's localizer (bridge/service/localizer.py), configured as the service configures it.
 
     mcl / beam_model: the [mcl] / [beam_model] keywords (MCLConfig, BeamModelParams);
     particles and seed override theirs (None: keep). z_max is ``max_range`` unless

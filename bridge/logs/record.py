@@ -23,8 +23,8 @@ from typing import IO, Any
 import numpy as np
 
 import drivers.serial_io as serial_io
-from bridge.logs import ODOM_UPDATE_TOPIC, SCAN_ODOM_TOPIC
-from bridge.ros2 import (
+from bridge.logs.readers import ODOM_UPDATE_TOPIC, SCAN_ODOM_TOPIC
+from bridge.net.ros2 import (
     LASER_SCAN,
     ODOMETRY,
     POSE_WITH_COVARIANCE_STAMPED,
@@ -174,7 +174,7 @@ class Recorder:
         self.counts["pose"] += 1
 
     def write_pose_result(self, result: Any, frame_id: str = "map") -> None:
-        """A service pose (bridge.localizer.PoseResult: stamp, x, y, yaw, 36 covariance values)."""
+        """A service pose (bridge.service.localizer.PoseResult: stamp, x, y, yaw, 36 covariance values)."""
         data = encode_pose_with_covariance_stamped(
             result.stamp, result.x, result.y, result.yaw, result.covariance, frame_id
         )
@@ -335,7 +335,7 @@ class RawRecorder:
 
 
 class ServiceRecording:
-    """What ``tb3-bridge sim|run --record OUT --record-raw DIR`` records (bridge/service.py).
+    """What ``tb3-bridge sim|run --record OUT --record-raw DIR`` records (bridge/service/core.py).
 
     The service calls :meth:`odometry` for every odometry sample, :meth:`opencr_sample` for
     every OpenCR cycle (its IMU), :meth:`scan` for every scan the estimator takes, with the
@@ -389,7 +389,7 @@ class ServiceRecording:
             self.bag.write_odometry_update(stamp, odom, time.time())
 
     def pose(self, event: Any) -> None:
-        """A service pose listener (bridge.service.PoseEvent: ``.result`` is the PoseResult)."""
+        """A service pose listener (bridge.service.core.PoseEvent: ``.result`` is the PoseResult)."""
         if self.bag is not None:
             self.bag.write_pose_result(event.result)
 

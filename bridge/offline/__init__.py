@@ -1,0 +1,1 @@
+"""Offline tools: ``replay``, ``record``, ``map-from-log``, ``eval`` and ``calibrate``."""
