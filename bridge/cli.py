@@ -129,6 +129,13 @@ def _common_options(p: argparse.ArgumentParser) -> None:
         dest="zenoh.multicast_scouting",
         help="multicast scouting to find peers on the LAN (default: the config file's, else on)",
     )
+    z.add_argument(
+        "--cmd-vel",
+        choices=("on", "off"),
+        dest="zenoh.cmd_vel",
+        help="obey NS/cmd_vel (and the ROS 2 cmd_vel); off rejects every motion command "
+        "(default: on; docs/security.md)",
+    )
 
     rec = p.add_argument_group("recording (docs/offline.md)")
     rec.add_argument(

@@ -72,6 +72,8 @@ class ZenohSettings:
     config_file: Path | None = None  # a Zenoh JSON5 config, passed through (routers, TLS, ACL)
     # None: the --zenoh-config file's value, else Zenoh's own default (on)
     multicast_scouting: bool | None = None
+    # obey motion commands (NS/cmd_vel and its ROS 2 twin); off: every one is rejected, counted
+    cmd_vel: bool = True
 
     def __post_init__(self) -> None:
         _choice("zenoh.mode", self.mode, ZENOH_MODES, optional=True)

@@ -242,8 +242,9 @@ class ZenohIO:
             handler: Callable[[Any], None] | None = (
                 self._on_cmd_vel if isinstance(value, CmdVel) else self._on_initialpose
             )
-            if handler is not None:
-                handler(value)
+            if handler is None:  # e.g. --cmd-vel off: motion input is refused, not ignored
+                raise PayloadError("disabled", f"{source} is not accepted by this bridge")
+            handler(value)
         except PayloadError as exc:
             self.counters.reject(source, exc)
             log.debug("rejected %s: %s", source, exc)

@@ -30,7 +30,8 @@ import zenoh
 from bridge.config import BridgeConfig
 from bridge.logs.record import ServiceRecording
 from bridge.net.payloads import CmdVel, InitialPoseCommand
-from bridge.net.zenoh_io import ZenohIO
+from bridge.net.security import exposure_warning
+from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
 from bridge.service.localizer import Localizer, OdometryHistory, PoseResult
 from bridge.service.supervisor import Supervised
 from drivers.can.driver import CanWheelDriver
@@ -439,11 +440,12 @@ class BridgeService:
         (as an ExceptionGroup) after the same ordered shutdown of the other devices."""
         self._loop = asyncio.get_running_loop()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tb3-estimator")
+        self._warn_if_exposed()
         self.io = ZenohIO(
             self.session,
             self.config.namespace,
             loop=self._loop,
-            on_cmd_vel=self._on_cmd_vel,
+            on_cmd_vel=self._on_cmd_vel if self.config.zenoh.cmd_vel else None,
             on_initialpose=self._on_initialpose,
             ros2=self.config.ros2,
         )
@@ -467,6 +469,14 @@ class BridgeService:
             self._executor.shutdown(wait=True, cancel_futures=True)
             if self.recording is not None:
                 self.recording.close()
+
+    def _warn_if_exposed(self) -> None:
+        """Say at start when anyone on the network could drive the robot (docs/security.md)."""
+        obeys = self.config.zenoh.cmd_vel and self.cmd_vel_refusal is None
+        with contextlib.suppress(ZenohSetupError):  # the session opened: the file was readable
+            warning = exposure_warning(zenoh_config(self.config.zenoh), cmd_vel=obeys)
+            if warning is not None:
+                log.warning("%s", warning)
 
     async def _stop_devices(self) -> None:
         """Ordered: motors first (cmd_vel 0, as turtlebot3_node does on exit), then the lidar ('e')."""
