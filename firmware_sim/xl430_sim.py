@@ -438,7 +438,8 @@ class MotorBus:
             found = [(m, r) for m, r in found if m.answers_reads()]
             if inst == Instruction.SYNC_READ:
                 return [encode_status(m.id, err, data) for m, (err, data) in found]
-            if not found:
+            # LEN is 16 bits (protocols.md §1.1): a span no single reply can carry is ignored
+            if not found or 1 + len(found) * (length + 4) > 0xFFFF:
                 return []
             blocks = [(m.id, err, data.ljust(length, b"\x00")) for m, (err, data) in found]
             return [encode_fast_sync_read_status(blocks)]

@@ -129,6 +129,15 @@ def test_sync_and_bulk_instructions() -> None:
     assert wheels.left.get("led") == 0 and wheels.right.get("led") == 0
 
 
+def test_a_fast_sync_read_too_long_for_one_reply_is_ignored() -> None:
+    # found by benchmarks/fuzz_all.py: the padded reply overflowed LEN and the bus raised
+    port, _, _, _ = make_bus()
+    assert port.transact(P.fast_sync_read(0, 40_000, [1, 2])) == []
+    assert port.transact(P.fast_sync_read(0, 0xFFFF, [1])) == []
+    (fast,) = port.transact(P.fast_sync_read(7, 1, [1, 2]))  # the bus still answers
+    assert P.decode_fast_sync_read(fast, 1) == {1: (0, b"\x01"), 2: (0, b"\x02")}
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     st.lists(st.binary(max_size=48), max_size=8), st.sampled_from([int(i) for i in P.Instruction])
