@@ -1,6 +1,6 @@
 """LDS-01 (HLS-LFCD2): sans-I/O packet codec, revolution assembler and asyncio driver.
 
-Facts from protocols.md §4. The sensor streams 42-byte packets at 230400 baud once it has
+Facts from docs/protocols/lds.md §1–§4. The sensor streams 42-byte packets at 230400 baud once it has
 received ``'b'`` (units built after Oct 2017 stream at power-up); ``'e'`` stops it.
 Sixty packets make one clockwise revolution of 360 one-degree readings.
 """

@@ -1,6 +1,6 @@
 """LDS-02 (LDROBOT LD08): sans-I/O frame codec, revolution assembler and asyncio driver.
 
-Facts from protocols.md §5. The sensor only transmits (115200 baud, no commands): 47-byte
+Facts from docs/protocols/lds.md §5–§8. The sensor only transmits (115200 baud, no commands): 47-byte
 frames of 12 points, about 6 revolutions per second, clockwise. The driver turns them into
 the points and the 360-beam :class:`~drivers.scan.Scan` the ROBOTIS ld08 driver would give.
 """

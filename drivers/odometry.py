@@ -1,4 +1,4 @@
-"""Wheel odometry from encoder ticks, as turtlebot3_node computes it (protocols.md §2.7).
+"""Wheel odometry from encoder ticks, as turtlebot3_node computes it (docs/protocols/opencr.md §7).
 
     Δs = r (Δθ_r + Δθ_l) / 2,   Δθ = r (Δθ_r − Δθ_l) / L   (or the IMU yaw, ``use_imu``)
 integrated with the midpoint heading. Tick counters are int32 on the wire; use

@@ -1,7 +1,7 @@
 """Typed, timestamped samples that every driver produces, whatever wire the data came on.
 
 ``stamp`` is UNIX epoch seconds (float) of the moment the sample describes, from the
-same clock everywhere in the bridge and the emulator (DESIGN.md).
+same clock everywhere in the bridge and the emulator (README, "Zenoh keys and payloads").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """One lidar revolution as a frozen, timestamped value, shared by the LDS-01 and LDS-02 drivers.
 
-Conventions (the ROBOTIS drivers' LaserScan, protocols.md §4.3, §5.4):
+Conventions (the ROBOTIS drivers' LaserScan, docs/protocols/lds.md §3, §8):
 
 * Angles are in the sensor frame (``base_scan``), radians, counter-clockwise from x forward;
   beam ``i`` points at ``angle_min + i * angle_increment``. Both drivers publish 360 beams
@@ -65,7 +65,7 @@ def _stamp_from_ros(stamp: dict[str, int]) -> float:
 class ScanPoints:
     """The un-binned points of one revolution, in measurement order (LDS-02).
 
-    ``angles``: (P,) float64 rad, sensor frame (after the ld08 transform, protocols.md §5.4);
+    ``angles``: (P,) float64 rad, sensor frame (after the ld08 transform, docs/protocols/lds.md §8);
     ``ranges``: (P,) float32 m from the centre of rotation, 0.0 = no return (the device
     sent distance 0; its angle is then the mirrored raw angle without the shift);
     ``intensities``: (P,) float32 (the LD08 confidence byte); ``stamps``: (P,) float64 epoch s.

@@ -1,4 +1,4 @@
-"""TurtleBot3 model constants (protocols.md §2.5, §2.7; estimator.md §2.5)."""
+"""TurtleBot3 model constants (docs/protocols/opencr.md §5, §7; docs/estimator-models.md §2.5)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ class TB3Model:
     max_angular_rad_s: float
     firmware_max_rpm: int  # OpenCR firmware speed limit source
     motor_model_number: int  # XL430-W250 = 1060, XM430-W210 = 1030
-    lidar_offset_x_m: float  # base_footprint -> base_scan (estimator.md §2.5)
+    lidar_offset_x_m: float  # base_footprint -> base_scan (docs/estimator-models.md §2.5)
 
     @property
     def firmware_max_linear_m_s(self) -> float:

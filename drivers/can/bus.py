@@ -1,6 +1,6 @@
 """python-can buses from spec strings, and frames handed to the asyncio loop.
 
-Spec strings (DESIGN.md ``--can``):
+Spec strings (the ``--can`` option; docs/can.md):
 
     socketcan:vcan0                      Linux SocketCAN interface
     socketcand:HOST:PORT[:CHANNEL]       a socketcand server (channel default vcan0)

@@ -1,9 +1,9 @@
-"""Errors of the DYNAMIXEL Protocol 2.0 layer (one root, blame split as STYLE.md asks).
+"""Errors of the DYNAMIXEL Protocol 2.0 layer (one root; each class says whose fault it is).
 
 - :class:`ProtocolError`: the device (or the wire) sent something we cannot use. Recoverable;
   decoders count these instead of raising where they can.
 - :class:`DeviceTimeoutError`: nobody answered in time.
-- :class:`StatusError`: the device answered, and its status ERR byte reports a failure (spec §1.6).
+- :class:`StatusError`: the device answered, and its status ERR byte reports a failure (docs/protocols/dynamixel.md §6).
 
 Being called wrongly (an ID out of range, data of the wrong size) is a ``ValueError``, not one of
 these. Port problems (missing, busy, permission) are ``drivers.serial_io`` errors, passed through.
@@ -74,7 +74,7 @@ class DeviceTimeoutError(DynamixelError):
 
 
 class StatusError(DynamixelError):
-    """A status packet whose ERR byte reports a problem (spec §1.6).
+    """A status packet whose ERR byte reports a problem (docs/protocols/dynamixel.md §6).
 
     ``alert`` is bit 7 (a hardware fault: read Hardware Error Status, address 70), ``code`` the
     error number (1..7; 0 when only the alert bit is set), ``name`` its name in the e-manual.

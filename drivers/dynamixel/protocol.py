@@ -1,6 +1,7 @@
 """DYNAMIXEL Protocol 2.0 codec, sans-I/O: packet encoding, CRC-16, byte stuffing, streaming decode.
 
-Wire layout (spec §1.1), all multi-byte fields little-endian::
+Wire layout (docs/protocols/dynamixel.md §1; every §N in this module is a section of that page),
+all multi-byte fields little-endian::
 
     instruction:  FF FF FD 00 | ID | LEN_L LEN_H | INST | P1 .. Pn      | CRC_L CRC_H
     status:       FF FF FD 00 | ID | LEN_L LEN_H | 0x55 | ERR | P1 .. Pn | CRC_L CRC_H
@@ -61,17 +62,17 @@ __all__ = [
     "write",
 ]
 
-HEADER = b"\xff\xff\xfd\x00"  # header + reserved byte, spec §1.1
-_PATTERN = b"\xff\xff\xfd"  # what stuffing protects against, spec §1.4
+HEADER = b"\xff\xff\xfd\x00"  # header + reserved byte, §1
+_PATTERN = b"\xff\xff\xfd"  # what stuffing protects against, §4
 _STUFFED = b"\xff\xff\xfd\xfd"
 BROADCAST_ID = 0xFE
-MAX_ID = 0xFC  # valid device IDs are 0..252; 0xFD and 0xFF never are (spec §1.1)
-MAX_LENGTH = 1024  # largest LEN the SDK accepts on receive (spec §1.1, §1.4)
-MIN_STATUS_SIZE = 11  # spec §1.1
+MAX_ID = 0xFC  # valid device IDs are 0..252; 0xFD and 0xFF never are (§1)
+MAX_LENGTH = 1024  # largest LEN the SDK accepts on receive (§1, §4)
+MIN_STATUS_SIZE = 11  # §1
 
 
 class Instruction(IntEnum):
-    """Instruction codes, spec §1.5."""
+    """Instruction codes, §5."""
 
     PING = 0x01
     READ = 0x02
@@ -91,21 +92,21 @@ class Instruction(IntEnum):
     FAST_BULK_READ = 0x9A
 
 
-# Factory Reset P1 (spec §1.5).
+# Factory Reset P1 (§5).
 RESET_ALL = 0xFF
 RESET_EXCEPT_ID = 0x01
 RESET_EXCEPT_ID_BAUD = 0x02
-# Clear P1 + the fixed key bytes that must follow it (spec §1.5).
+# Clear P1 + the fixed key bytes that must follow it (§5).
 CLEAR_MULTI_TURN = 0x01
 CLEAR_ERROR = 0x02
 _CLEAR_KEYS = {CLEAR_MULTI_TURN: b"\x44\x58\x4c\x22", CLEAR_ERROR: b"\x45\x52\x43\x4c"}
-# Control Table Backup P1 + key "CTRL" (spec §1.5, newer e-manual).
+# Control Table Backup P1 + key "CTRL" (§5, newer e-Manual).
 BACKUP_STORE = 0x01
 BACKUP_RESTORE = 0x02
 _BACKUP_KEY = b"\x43\x54\x52\x4c"
 
 
-# -- CRC-16 (spec §1.2): poly 0x8005, init 0, MSB first, no final XOR -----------------------------
+# -- CRC-16 (§2): poly 0x8005, init 0, MSB first, no final XOR ------------------------------------
 def _make_crc_table() -> tuple[int, ...]:
     table = []
     for i in range(256):
@@ -129,7 +130,7 @@ def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     return crc
 
 
-# -- byte stuffing (spec §1.4) --------------------------------------------------------------------
+# -- byte stuffing (§4) ---------------------------------------------------------------------------
 def add_stuffing(region: bytes) -> bytes:
     """Insert 0xFD after every FF FF FD in ``region`` (INST through the last parameter)."""
     # Occurrences of FF FF FD cannot overlap (FD is not FF), so a left-to-right replace is
@@ -182,7 +183,7 @@ class Packet:
 
     @property
     def error(self) -> int:
-        """The status ERR byte (spec §1.6)."""
+        """The status ERR byte (§6)."""
         if not self.is_status:
             raise ValueError("only a status packet has an error byte")
         return self.params[0]
@@ -214,9 +215,9 @@ class Packet:
 
 # -- encoding -------------------------------------------------------------------------------------
 def encode_packet(id: int, instruction: int, params: bytes = b"", *, stuff: bool = True) -> bytes:
-    """Frame ``params`` as a packet: stuffing (spec §1.4), LEN, CRC (§1.2).
+    """Frame ``params`` as a packet: stuffing (§4), LEN, CRC (§2).
 
-    ``stuff=False`` sends FF FF FD in the parameters as is, as the Python SDK does (spec §1.4);
+    ``stuff=False`` sends FF FF FD in the parameters as is, as the Python SDK does (§4);
     it exists to test receivers and is never needed otherwise.
     """
     _check_id(id)
@@ -241,10 +242,10 @@ def encode_status(id: int, error: int = 0, data: bytes = b"") -> bytes:
 
 
 def encode_fast_sync_read_status(replies: Iterable[tuple[int, int, bytes]]) -> bytes:
-    """The single Fast Sync Read reply for ``(id, error, data)`` devices, in order (spec §1.9).
+    """The single Fast Sync Read reply for ``(id, error, data)`` devices, in order (§9).
 
     Layout: ``55 | ERR1 ID1 D1 CRC1 | ... | ERRk IDk Dk CRC``; each CRC is the running CRC of the
-    packet so far, the last one the ordinary packet CRC. Not stuffed (spec §1.4).
+    packet so far, the last one the ordinary packet CRC. Not stuffed (§4).
     """
     replies = list(replies)
     if not replies:
@@ -300,7 +301,7 @@ def reboot(id: int) -> bytes:
 
 
 def clear(id: int, mode: int = CLEAR_MULTI_TURN) -> bytes:
-    """Clear: multi-turn position (0x01) or, in SDK-CPP, the error state (0x02); spec §1.5."""
+    """Clear: multi-turn position (0x01) or, in the C++ SDK, the error state (0x02); §5."""
     try:
         key = _CLEAR_KEYS[mode]
     except KeyError:
@@ -357,7 +358,7 @@ def _bulk_read_params(requests: Iterable[tuple[int, int, int]]) -> bytes:
 
 
 def bulk_read(requests: Iterable[tuple[int, int, int]]) -> bytes:
-    """Bulk Read of ``(id, address, length)`` triples, one per device (spec §1.5)."""
+    """Bulk Read of ``(id, address, length)`` triples, one per device (§5)."""
     return encode_packet(BROADCAST_ID, Instruction.BULK_READ, _bulk_read_params(requests))
 
 
@@ -367,7 +368,7 @@ def fast_bulk_read(requests: Iterable[tuple[int, int, int]]) -> bytes:
 
 
 def bulk_write(requests: Iterable[tuple[int, int, bytes]]) -> bytes:
-    """Bulk Write of ``(id, address, data)`` triples, one per device (spec §1.5)."""
+    """Bulk Write of ``(id, address, data)`` triples, one per device (§5)."""
     requests = list(requests)
     _id_list(id for id, _, _ in requests)
     params = bytearray()
@@ -398,7 +399,7 @@ class DecoderCounters:
 class PacketDecoder:
     """Streaming decoder: ``feed(bytes)``, then ``next()`` or iterate for complete packets.
 
-    Framing follows the SDK receiver (spec §1.4): a header is FF FF FD 00 (so a stuffed
+    Framing follows the SDK receiver (§4): a header is FF FF FD 00 (so a stuffed
     FF FF FD FD is never a header), the ID must be 0..252 or 0xFE, LEN at least 3 (4 for a
     status) and at most ``max_buffer - 7``. Any failure, including a CRC mismatch, drops one byte
     and searches again, so a real packet hidden inside a broken one is still found. Parameters
@@ -539,7 +540,7 @@ def decode_packet(data: bytes) -> Packet:
 def decode_fast_sync_read(
     packet: Packet, length: int | None = None
 ) -> dict[int, tuple[int, bytes]]:
-    """Split a Fast Sync Read reply into ``{id: (error, data)}`` (spec §1.9).
+    """Split a Fast Sync Read reply into ``{id: (error, data)}`` (§9).
 
     ``length`` is the requested data length; without it, it is inferred as the only block size
     whose inner running CRCs all check. Raises :class:`ProtocolError` on a malformed reply.

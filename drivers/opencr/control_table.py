@@ -1,6 +1,6 @@
 """The OpenCR control table of the TurtleBot3 ROS 2 firmware (V221004R1, FIRMWARE_VER 5).
 
-Typed data for protocols.md §2.3, shared by the driver (decoding the 20 Hz block read of
+Typed data for docs/protocols/opencr.md §3, shared by the driver (decoding the 20 Hz block read of
 10..181) and the emulator (serving reads and writes exactly as the firmware does, §2.2).
 Sans-I/O: nothing here touches a port.
 
@@ -45,18 +45,18 @@ __all__ = [
     "unregistered_gaps",
 ]
 
-# protocols.md §2.1: the firmware's DYNAMIXEL slave identity.
+# docs/protocols/opencr.md §1: the firmware's DYNAMIXEL slave identity.
 OPENCR_ID = 200
 OPENCR_MODEL_NUMBER = 0x5000
 OPENCR_FIRMWARE_VERSION = 5  # FW-H FIRMWARE_VER; the older noetic firmware reported 4
 
-# XL430/XM430 velocity unit (protocols.md §3), used by present_velocity_left/right too:
+# XL430/XM430 velocity unit (docs/protocols/xl430.md §7), used by present_velocity_left/right too:
 # 0.229 rpm, in rad/s as the OpenCR firmware and turtlebot3_node compute it (0.229 × 2π/60).
 # SDK-MODEL's unit table gives 0.0239691227, 0.05 % smaller; the robot's own software wins.
 VELOCITY_UNIT_RPM = 0.229
 VELOCITY_UNIT_RAD_S = VELOCITY_UNIT_RPM * 2 * math.pi / 60
 
-# protocols.md §2.4 step 4: the node reads 10..181 in one request every 50 ms.
+# docs/protocols/opencr.md §4 step 4: the node reads 10..181 in one request every 50 ms.
 READ_BLOCK_START = 10
 READ_BLOCK_LENGTH = 172
 
@@ -80,7 +80,7 @@ class ControlItem:
     """One registered control-table item: where it lives, its C type, and its units.
 
     ``access`` is the host's view ('R' or 'RW'); the OpenCR firmware itself blocks almost
-    no writes (protocols.md §2.2), the XL430 does (EEPROM while torque is on, read-only items).
+    no writes (docs/protocols/opencr.md §2), the XL430 does (EEPROM while torque is on, read-only items).
     """
 
     name: str
@@ -153,7 +153,7 @@ _i = ControlItem.of
 
 def _opencr_table() -> tuple[ControlItem, ...]:
     # Registration order: Dynamixel2Arduino's Slave registers its built-in items first
-    # (model number, firmware version, ID, protocol version; protocols.md §2.2), then the
+    # (model number, firmware version, ID, protocol version; docs/protocols/opencr.md §2), then the
     # firmware adds its own. That the firmware adds them in address order, as §2.3 lists
     # them, is UNCONFIRMED; only write callbacks of one Write depend on it (§2.2).
     items = [
@@ -222,7 +222,7 @@ def _opencr_table() -> tuple[ControlItem, ...]:
 OPENCR_TABLE: tuple[ControlItem, ...] = _opencr_table()
 OPENCR_ITEMS: dict[str, ControlItem] = {item.name: item for item in OPENCR_TABLE}
 
-# protocols.md §2.3: bytes nothing is registered at, inclusive ranges (they read 0x00).
+# docs/protocols/opencr.md §3: bytes nothing is registered at, inclusive ranges (they read 0x00).
 # 199 and up are unregistered too on the builds without the OpenManipulator.
 OPENCR_UNREGISTERED_GAPS: tuple[tuple[int, int], ...] = (
     (8, 8),

@@ -1,6 +1,6 @@
 """Asyncio driver of the OpenCR board with the TurtleBot3 ROS 2 firmware.
 
-It does what turtlebot3_node does on the wire (protocols.md §2.4), all unicast to ID 200:
+It does what turtlebot3_node does on the wire (docs/protocols/opencr.md §4), all unicast to ID 200:
 
 - connection check: one Read of 0..9 (model number, model information, firmware version)
   → :class:`WrongDeviceError` unless 0x5000, :class:`FirmwareMismatchError` unless 5;
@@ -96,7 +96,7 @@ class ImuSample:
     stamp: float
     angular_velocity: Vec3
     linear_acceleration: Vec3
-    magnetic: Vec3  # ADC × 15e-8, unit UNCONFIRMED (protocols.md §7.4)
+    magnetic: Vec3  # ADC × 15e-8, unit UNCONFIRMED (docs/protocols/opencr.md §8)
     orientation: tuple[float, float, float, float]  # w, x, y, z
 
     @property

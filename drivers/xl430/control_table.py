@@ -1,6 +1,6 @@
 """Control tables of the TurtleBot3 wheel motors: XL430-W250 (Burger), XM430-W210 (Waffle).
 
-protocols.md §3, Protocol 2.0. Both motors share one layout; the XM430 adds Current Limit
+docs/protocols/xl430.md §5, Protocol 2.0. Both motors share one layout; the XM430 adds Current Limit
 (38) and Goal Current (102), and its address 126 is Present Current where the XL430 has
 Present Load. ``XL430_DEFAULTS`` / ``XM430_DEFAULTS`` hold the factory values the spec gives
 (an emulator starts from them); items without a documented default are left out (read 0).

@@ -1,4 +1,4 @@
-"""The TurtleBot3 wheel motors driven directly, through a U2D2 (protocols.md §3).
+"""The TurtleBot3 wheel motors driven directly, through a U2D2 (docs/protocols/xl430.md).
 
 Left motor ID 1, right motor ID 2, both XL430-W250 (Burger) or XM430-W210 (Waffle), in
 velocity mode. The right wheel's sign lives in the motor, not in software: TurtleBot3's
