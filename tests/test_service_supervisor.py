@@ -1,4 +1,6 @@
-"""bridge.service.supervisor: a failing driver is restarted with backoff and reported; fatal errors are not retried.
+"""bridge.service.supervisor: a failing driver is restarted with backoff and reported; fatal errors
+are not retried; a failing task in the process's group asks for shutdown instead of cancelling
+its siblings.
 
 The drivers here are small stand-ins (the real ones only fail this way through bugs); the real
 drivers' own reconnects are exercised in tests/test_service_bridge.py.
@@ -12,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from bridge.service.supervisor import Supervised
+from bridge.service.supervisor import Supervised, TaskSupervisor
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -107,3 +109,42 @@ async def test_a_driver_that_returns_by_itself_is_restarted() -> None:
 async def test_status_before_the_first_driver() -> None:
     sup = Supervised("wheels", lambda: FlakyDriver(0))
     assert sup.status() == {"connected": False, "restarts": 0, "last_failure": None}
+
+
+async def test_a_failing_task_leaves_its_siblings_to_the_owners_shutdown() -> None:
+    order: list[str] = []
+
+    async def sibling(name: str) -> None:
+        try:
+            await asyncio.sleep(3600)
+        except asyncio.CancelledError:
+            order.append(name)
+            raise
+
+    async def broken() -> None:
+        await asyncio.sleep(0.05)
+        raise RuntimeError("boom")
+
+    async with TaskSupervisor() as group:
+        first, second = (
+            group.start("first", sibling("first")),
+            group.start("second", sibling("second")),
+        )
+        group.start("broken", broken())
+        await asyncio.wait_for(group.wait(asyncio.Event()), 2)
+        assert not first.done() and not second.done()  # a plain TaskGroup would have cancelled both
+        await group.cancel([second])
+        await group.cancel([first])
+    assert order == ["second", "first"]  # in the owner's order
+    assert [str(e) for e in group.failures] == ["boom"]
+
+
+async def test_wait_returns_on_the_stop_request_and_finish_cancels_the_late() -> None:
+    stop = asyncio.Event()
+    async with TaskSupervisor() as group:
+        slow = group.start("slow", asyncio.sleep(3600))
+        asyncio.get_running_loop().call_later(0.05, stop.set)
+        await asyncio.wait_for(group.wait(stop), 2)
+        await group.finish([slow], timeout_s=0.05)
+        assert slow.cancelled()
+    assert group.failures == []

@@ -1,41 +1,55 @@
-"""Process-level pieces shared by ``tb3-bridge run`` and ``tb3-bridge sim``: signals, the map,
-the initial pose, the live status line, and ``run`` itself.
+"""The process shell of ``tb3-bridge run`` and ``tb3-bridge sim``, and ``run`` itself.
 
-Signals only set the stop event (the service then shuts down in order); a second Ctrl-C
-forces the exit at once.
+Both commands share one lifecycle (:func:`run_command`): signal handlers, the map, the one
+Zenoh session, then the command's body, which builds a :class:`BridgeService` and hands it,
+with its own tasks, to :meth:`Shell.serve`: devices, estimator and those tasks run in one group
+(bridge/service/supervisor.py) until Ctrl-C, ``--duration`` or a failure, then shut down in
+order (the command's tasks, motors to cmd_vel 0, lidar 'e', estimator, Zenoh). The exit status
+says how it ended: 0 stopped, 1 a task failed, 2 usage (map, world, Zenoh set-up), 3 the wrong
+device or firmware on a port, 130 a second Ctrl-C.
+
+Signals only set the stop event; a second Ctrl-C forces the exit at once.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import math
 import os
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, TextIO
+
+import zenoh
 
 from bridge.config import BridgeConfig, InitialPose
 from bridge.net.payloads import InitialPoseCommand
 from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
 from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService
+from bridge.service.supervisor import NamedTask
 from estimator.maps import MapError, OccupancyGrid, builtin_map_path, load_map
 
 __all__ = [
     "EXIT_DEVICE",
+    "EXIT_FAILURE",
     "EXIT_USAGE",
+    "Shell",
     "StatusPrinter",
+    "UsageError",
     "initial_pose_command",
     "install_signal_handlers",
     "load_grid",
     "run_bridge",
+    "run_command",
 ]
 
 log = logging.getLogger(__name__)
 
+EXIT_FAILURE = 1  # a task failed (a bug): logged, then the same ordered shutdown
 EXIT_USAGE = 2  # bad configuration, map, Zenoh setup
 EXIT_DEVICE = 3  # the wrong device or firmware on a port
 FORCED_EXIT = 130  # second Ctrl-C
@@ -143,55 +157,90 @@ async def _print_status(service: BridgeService, printer: StatusPrinter, period: 
         printer.show(f"{status['uptime_s']:7.1f} s  " + service_line(status), status)
 
 
-def run_bridge(config: BridgeConfig) -> int:
-    """``tb3-bridge run``: the service against real (or separately emulated) devices."""
+class UsageError(Exception):
+    """Something the user can change on the command line (a world without its map...): exit 2."""
+
+
+@dataclass(frozen=True, slots=True)
+class Shell:
+    """What the shared lifecycle has set up for a command's body."""
+
+    prog: str  # "tb3-bridge run", the first word of every message
+    config: BridgeConfig
+    printer: StatusPrinter
+    stop: asyncio.Event  # set by Ctrl-C / SIGTERM (or the command, e.g. --duration)
+    grid: OccupancyGrid
+    session: zenoh.Session
+
+    async def serve(self, service: BridgeService, tasks: Sequence[NamedTask] = ()) -> int | None:
+        """Run ``service`` with the command's ``tasks`` in its group until stopped or a failure,
+        ordered shutdown included; None when stopped on request, else the exit status."""
+        fatal: list[BaseException] = []
+        failed: list[BaseException] = []
+        try:
+            await service.run(self.stop, tasks)
+        except* FATAL_DEVICE_ERRORS as group:
+            fatal += group.exceptions
+        except* Exception as group:
+            failed += group.exceptions
+        finally:
+            self.printer.end_line()
+        for exc in (*fatal, *failed):
+            self.printer.message(f"{self.prog}: {exc}")
+        if fatal:
+            return EXIT_DEVICE
+        return EXIT_FAILURE if failed else None
+
+
+def run_command(prog: str, config: BridgeConfig, body: Callable[[Shell], Awaitable[int]]) -> int:
+    """The lifecycle of a service command: ``body`` runs once the map and Zenoh are up."""
     try:
-        return asyncio.run(_run(config))
+        return asyncio.run(_shell(prog, config, body))
     except KeyboardInterrupt:  # Ctrl-C before the handlers were installed
         return FORCED_EXIT
 
 
-async def _run(config: BridgeConfig) -> int:
+async def _shell(prog: str, config: BridgeConfig, body: Callable[[Shell], Awaitable[int]]) -> int:
     printer = StatusPrinter(config.json)
     stop = asyncio.Event()
     install_signal_handlers(stop, lambda: printer.message("stopping (Ctrl-C again to force)..."))
     try:
         grid = load_grid(config)
-    except MapError as exc:
-        printer.message(f"tb3-bridge: {exc}")
+        session = open_session(config.zenoh)
+    except (MapError, ZenohSetupError) as exc:
+        printer.message(f"{prog}: {exc}")
         return EXIT_USAGE
+    try:
+        return await body(Shell(prog, config, printer, stop, grid, session))
+    except UsageError as exc:
+        printer.message(f"{prog}: {exc}")
+        return EXIT_USAGE
+    finally:
+        close_session(session)
+
+
+def run_bridge(config: BridgeConfig) -> int:
+    """``tb3-bridge run``: the service against real (or separately emulated) devices."""
+    return run_command("tb3-bridge run", config, _run)
+
+
+async def _run(shell: Shell) -> int:
+    config, printer = shell.config, shell.printer
     initial = initial_pose_command(
         config.estimator.initial_pose, InitialPoseCommand(global_localization=True)
     )
-    try:
-        session = open_session(config.zenoh)
-    except ZenohSetupError as exc:
-        printer.message(f"tb3-bridge: {exc}")
-        return EXIT_USAGE
     d = config.devices
     wheels = f"motors {d.motors}" if d.motors else f"OpenCR {d.opencr}"
     printer.message(
-        f"tb3-bridge run: {wheels}, {d.lidar_model.upper()} {d.lidar}, map {grid.source or 'built-in'}, "
+        f"tb3-bridge run: {wheels}, {d.lidar_model.upper()} {d.lidar}, map {shell.grid.source or 'built-in'}, "
         f"Zenoh keys {config.namespace}/... (Ctrl-C to stop)"
     )
-    fatal: BaseException | None = None
-    try:
-        service = BridgeService(config, session, grid, initial_pose=initial)
-        period = 1.0 if printer.json_lines or printer.tty else 5.0
-        status_task = asyncio.create_task(_print_status(service, printer, period))
-        try:
-            await service.run(stop)
-        except* FATAL_DEVICE_ERRORS as group:
-            fatal = group.exceptions[0]
-        finally:
-            status_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await status_task
-            printer.end_line()
-    finally:
-        close_session(session)
-    if fatal is not None:
-        printer.message(f"tb3-bridge: {fatal}")
-        return EXIT_DEVICE
-    printer.message("tb3-bridge: stopped (motors at 0, lidar stopped, Zenoh closed)")
+    service = BridgeService(config, shell.session, shell.grid, initial_pose=initial)
+    period = 1.0 if printer.json_lines or printer.tty else 5.0
+    failed = await shell.serve(
+        service, [("tb3-status-line", lambda: _print_status(service, printer, period))]
+    )
+    if failed is not None:
+        return failed
+    printer.message("tb3-bridge run: stopped (motors at 0, lidar stopped, Zenoh closed)")
     return 0

@@ -19,7 +19,7 @@ import functools
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -33,7 +33,7 @@ from bridge.net.payloads import CmdVel, InitialPoseCommand
 from bridge.net.security import exposure_warning
 from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
 from bridge.service.localizer import Localizer, OdometryHistory, PoseResult
-from bridge.service.supervisor import Supervised
+from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
 from drivers.lds01 import RANGE_MAX_M as LDS01_RANGE_MAX_M
 from drivers.lds01 import LDS01Driver
@@ -61,6 +61,7 @@ FATAL_DEVICE_ERRORS: tuple[type[BaseException], ...] = (
 LIDAR_DOWN_S = 0.6  # three missed LDS-01 revolutions: switch to odometry-only poses
 FALLBACK_PERIOD_S = 0.2  # odometry-only poses at the scan rate
 MAX_QUEUED_SCANS = 2  # more waiting than this: the estimator is behind, drop the oldest
+DEVICE_STOP_S = 5.0  # a device's ordered stop (and its driver's end after it) at most this long
 
 
 @dataclass(frozen=True, slots=True)
@@ -435,9 +436,14 @@ class BridgeService:
 
     # -- lifecycle -------------------------------------------------------------------------------------
 
-    async def run(self, stop: asyncio.Event) -> None:
-        """Run until ``stop`` is set, then shut down in order. Fatal device errors propagate
-        (as an ExceptionGroup) after the same ordered shutdown of the other devices."""
+    async def run(self, stop: asyncio.Event, tasks: Sequence[NamedTask] = ()) -> None:
+        """Run until ``stop`` is set or a task fails, then shut down in order.
+
+        ``tasks`` are the command's own (the sim's patrol, ground truth, status line): they run
+        in the same group as the devices and the estimator. Shutdown, on a stop request and on
+        a failure alike: those tasks (nothing commands the motors any more), the motors
+        (cmd_vel 0), the lidar ('e'), the estimator tasks, Zenoh. The failures (a fatal device
+        error, a bug in a task) are raised afterwards as one ExceptionGroup."""
         self._loop = asyncio.get_running_loop()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tb3-estimator")
         self._warn_if_exposed()
@@ -449,26 +455,34 @@ class BridgeService:
             on_initialpose=self._on_initialpose,
             ros2=self.config.ros2,
         )
+        group = TaskSupervisor()
         try:
             await self._build_ray_caster()
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self.wheels.run(), name="tb3-wheels")
-                tg.create_task(self.lidar.run(), name="tb3-lidar")
-                helpers = [
-                    tg.create_task(self._estimator_loop(), name="tb3-estimator-loop"),
-                    tg.create_task(self._fallback_loop(), name="tb3-fallback"),
-                    tg.create_task(self._status_loop(), name="tb3-status"),
+            async with group:
+                own = [group.start(name, make()) for name, make in tasks]
+                devices = [
+                    group.start("tb3-wheels", self.wheels.run()),
+                    group.start("tb3-lidar", self.lidar.run()),
                 ]
-                await stop.wait()
+                helpers = [
+                    group.start("tb3-estimator-loop", self._estimator_loop()),
+                    group.start("tb3-fallback", self._fallback_loop()),
+                    group.start("tb3-status", self._status_loop()),
+                ]
+                await group.wait(stop)
+                log.info("shutting down (%s)", "a task failed" if group.failures else "stop")
+                await group.cancel(own)
                 await self._stop_devices()
-                for task in helpers:
-                    task.cancel()
+                await group.finish(devices, DEVICE_STOP_S)
+                await group.cancel(helpers)
         finally:
             self.cmd_vel_refusal = "the bridge is shutting down"
             self.io.close()
             self._executor.shutdown(wait=True, cancel_futures=True)
             if self.recording is not None:
                 self.recording.close()
+        if group.failures:
+            raise ExceptionGroup("the bridge stopped on a failure", group.failures)
 
     def _warn_if_exposed(self) -> None:
         """Say at start when anyone on the network could drive the robot (docs/security.md)."""
@@ -479,11 +493,18 @@ class BridgeService:
                 log.warning("%s", warning)
 
     async def _stop_devices(self) -> None:
-        """Ordered: motors first (cmd_vel 0, as turtlebot3_node does on exit), then the lidar ('e')."""
+        """Ordered: motors first (cmd_vel 0, as turtlebot3_node does on exit), then the lidar
+        ('e'). A device whose stop fails or hangs is logged; the next one is stopped anyway."""
         self.cmd_vel_refusal = "the bridge is shutting down"
-        for device in (self.wheels, self.lidar):
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(device.stop(), 5.0)
+        for device, done in ((self.wheels, "cmd_vel 0"), (self.lidar, "'e' sent")):
+            try:
+                await asyncio.wait_for(device.stop(), DEVICE_STOP_S)
+            except TimeoutError:
+                log.error("%s: no ordered stop within %.0f s", device.name, DEVICE_STOP_S)
+            except Exception as exc:
+                log.error("%s: ordered stop failed: %s: %s", device.name, type(exc).__name__, exc)
+            else:
+                log.info("%s stopped (%s)", device.name, done)
 
 
 def _safe_status(device: Supervised) -> dict[str, Any]:

@@ -24,19 +24,17 @@ import numpy as np
 
 from bridge.config import BridgeConfig
 from bridge.net.payloads import InitialPoseCommand
-from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
 from bridge.service.app import (
-    EXIT_DEVICE,
-    EXIT_USAGE,
-    FORCED_EXIT,
+    Shell,
     StatusPrinter,
+    UsageError,
     fmt_ms,
     initial_pose_command,
-    install_signal_handlers,
-    load_grid,
+    run_command,
 )
-from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService, PoseEvent, percentiles
-from estimator.maps import MapError, builtin_map_path
+from bridge.service.core import BridgeService, PoseEvent, percentiles
+from bridge.service.supervisor import NamedTask
+from estimator.maps import builtin_map_path
 from firmware_sim.emulator import DEFAULT_START_POSE, EmulatedRobot, EmulatorConfig
 from firmware_sim.patrol import Patrol, default_patrol
 from firmware_sim.robot import SimRobot, WheelNoise
@@ -160,10 +158,8 @@ def _status_line(
 
 
 def run_sim(config: BridgeConfig) -> int:
-    try:
-        return asyncio.run(_sim(config))
-    except KeyboardInterrupt:
-        return FORCED_EXIT
+    """``tb3-bridge sim``: the shared lifecycle (bridge/service/app.py) around the emulator."""
+    return run_command("tb3-bridge sim", config, _sim)
 
 
 def _emulator_config(config: BridgeConfig, links: Path) -> EmulatorConfig:
@@ -187,18 +183,10 @@ def _emulator_config(config: BridgeConfig, links: Path) -> EmulatorConfig:
     return EmulatorConfig(**kw)
 
 
-async def _sim(config: BridgeConfig) -> int:
-    printer = StatusPrinter(config.json)
-    stop = asyncio.Event()
-    install_signal_handlers(stop, lambda: printer.message("stopping (Ctrl-C again to force)..."))
+async def _sim(shell: Shell) -> int:
+    config = shell.config
     if config.estimator.map is None and _patrol_world(config.sim.world) != "turtlebot3_world":
-        printer.message(f"tb3-bridge sim: give --map MAP.yaml for world {config.sim.world!r}")
-        return EXIT_USAGE
-    try:
-        grid = load_grid(config)
-    except MapError as exc:
-        printer.message(f"tb3-bridge sim: {exc}")
-        return EXIT_USAGE
+        raise UsageError(f"give --map MAP.yaml for world {config.sim.world!r}")
     with tempfile.TemporaryDirectory(prefix="tb3-sim-") as tmp:
         ecfg = _emulator_config(config, Path(tmp))
         patrol: Patrol | None = None
@@ -206,18 +194,9 @@ async def _sim(config: BridgeConfig) -> int:
             try:
                 patrol = default_patrol(_patrol_world(config.sim.world), _model(ecfg.model))
             except ValueError as exc:
-                printer.message(f"tb3-bridge sim: {exc}; use --drive zenoh")
-                return EXIT_USAGE
-        try:
-            session = open_session(config.zenoh)
-        except ZenohSetupError as exc:
-            printer.message(f"tb3-bridge sim: {exc}")
-            return EXIT_USAGE
-        try:
-            async with EmulatedRobot(ecfg) as emu:
-                return await _run_with(config, emu, session, grid, patrol, stop, printer)
-        finally:
-            close_session(session)
+                raise UsageError(f"{exc}; use --drive zenoh") from exc
+        async with EmulatedRobot(ecfg) as emu:
+            return await _run_with(shell, emu, patrol)
 
 
 def _patrol_world(world: str) -> str:
@@ -234,15 +213,8 @@ def _model(name: str) -> Any:
     return model_by_name(name)
 
 
-async def _run_with(
-    config: BridgeConfig,
-    emu: EmulatedRobot,
-    session: Any,
-    grid: Any,
-    patrol: Patrol | None,
-    stop: asyncio.Event,
-    printer: StatusPrinter,
-) -> int:
+async def _run_with(shell: Shell, emu: EmulatedRobot, patrol: Patrol | None) -> int:
+    config, printer, stop = shell.config, shell.printer, shell.stop
     links = emu.links()
     devices = replace(config.devices, lidar=str(links["lidar"]), motors=None, lidar_baud=None)
     if emu.config.can is not None:
@@ -258,7 +230,7 @@ async def _run_with(
         else None
     )
     service = BridgeService(
-        svc_config, session, grid, initial_pose=initial, cmd_vel_refusal=refusal
+        svc_config, shell.session, shell.grid, initial_pose=initial, cmd_vel_refusal=refusal
     )
     tracker = SimTracker(emu.robot)
     service.listeners.append(tracker.on_pose)
@@ -267,29 +239,20 @@ async def _run_with(
         f"tb3-bridge sim: {emu.model.name} with {ecfg_lidar(config)} in {config.sim.world}, start ({sx:+.2f}, {sy:+.2f}, "
         f"{math.degrees(syaw):+.0f}°), drive {config.sim.drive}, Zenoh keys {config.namespace}/... (Ctrl-C to stop)"
     )
-    aux = [
-        asyncio.create_task(_ground_truth(emu, service, config.sim.ground_truth_hz)),
-        asyncio.create_task(_status(tracker, service, printer, started)),
+    # the sim's own tasks, in the service's group: stopped first on the way out, so nothing
+    # commands the motors once they are zeroed
+    tasks: list[NamedTask] = [
+        ("tb3-sim-ground-truth", lambda: _ground_truth(emu, service, config.sim.ground_truth_hz)),
+        ("tb3-sim-status-line", lambda: _status(tracker, service, printer, started)),
     ]
     if patrol is not None:
-        aux.append(asyncio.create_task(_drive(patrol, emu, service, stop)))
+        tasks.append(("tb3-sim-patrol", lambda: _drive(patrol, emu, service, stop)))
     if config.sim.duration is not None:
-        aux.append(asyncio.create_task(_stop_after(config.sim.duration, stop)))
-    fatal: BaseException | None = None
-    try:
-        await service.run(stop)
-    except* FATAL_DEVICE_ERRORS as group:
-        fatal = group.exceptions[0]
-    finally:
-        for task in aux:
-            task.cancel()
-        for task in aux:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        printer.end_line()
-    if fatal is not None:
-        printer.message(f"tb3-bridge sim: {fatal}")
-        return EXIT_DEVICE
+        duration = config.sim.duration
+        tasks.append(("tb3-sim-duration", lambda: _stop_after(duration, stop)))
+    failed = await shell.serve(service, tasks)
+    if failed is not None:
+        return failed
     summary = tracker.summary(time.monotonic() - started, service)
     if config.json:
         printer.message(json.dumps({"summary": summary}, separators=(",", ":")))

@@ -1,4 +1,5 @@
-"""Supervision of device drivers: restart a driver that fails, with backoff, and report it.
+"""Supervision: restart a device driver that fails, with backoff; keep the process's tasks in one
+group that shuts down in order.
 
 The drivers already reconnect on their own when a port vanishes or a device goes silent
 (drivers/opencr/link.py, drivers/lidar_link.py). What is left for the service is a driver
@@ -6,6 +7,13 @@ whose ``run()`` itself fails (a bug, an unexpected exception): :class:`Supervise
 fresh driver and starts it again after 0.5, 1, 2 ... 30 s, counts the restarts, and keeps the
 reason for ``NS/status``. Errors listed as ``fatal`` (the device on the port is the wrong
 device or runs the wrong firmware: retrying cannot help) are re-raised to the service.
+
+:class:`TaskSupervisor` holds every task of the process (the devices, the estimator loops, and
+a command's own tasks such as the sim's patrol) in one ``asyncio.TaskGroup``. A plain TaskGroup
+cancels all siblings the moment one task fails, which would leave the motors turning at their
+last command; here a failure is logged, kept, and only *asks* for shutdown, which the owner
+then does in its own order (bridge/service/core.py: the command's tasks, the motors, the lidar,
+the estimator).
 """
 
 from __future__ import annotations
@@ -13,15 +21,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine, Iterable
+from types import TracebackType
 from typing import Any, Protocol
 
-__all__ = ["Driver", "Supervised"]
+__all__ = ["Driver", "NamedTask", "Supervised", "TaskSupervisor"]
 
 log = logging.getLogger(__name__)
 
 BACKOFF_INITIAL_S = 0.5
 BACKOFF_MAX_S = 30.0
+
+# a task a command adds to the process's group: (name, a function making its coroutine); a
+# function rather than the coroutine itself, so one never started is never left un-awaited
+NamedTask = tuple[str, Callable[[], Coroutine[Any, Any, None]]]
 
 
 class Driver(Protocol):
@@ -93,3 +106,69 @@ class Supervised:
             self.driver.status() if self.driver is not None else {"connected": False}
         )
         return {**base, "restarts": self.restarts, "last_failure": self.last_failure}
+
+
+class TaskSupervisor:
+    """One ``asyncio.TaskGroup`` whose failures ask for an ordered shutdown instead of cancelling
+    every sibling at once. ``async with`` it, :meth:`start` tasks, :meth:`wait` for the stop
+    request or the first failure, then stop the tasks in the order the owner needs
+    (:meth:`cancel`); the failures are in :attr:`failures`, oldest first."""
+
+    def __init__(self) -> None:
+        self._group = asyncio.TaskGroup()
+        self.failures: list[Exception] = []
+        self.failed = asyncio.Event()
+
+    async def __aenter__(self) -> TaskSupervisor:
+        await self._group.__aenter__()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self._group.__aexit__(exc_type, exc, tb)
+
+    def start(self, name: str, coro: Coroutine[Any, Any, None]) -> asyncio.Task[None]:
+        return self._group.create_task(self._watch(name, coro), name=name)
+
+    async def _watch(self, name: str, coro: Coroutine[Any, Any, None]) -> None:
+        try:
+            await coro
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # kept and reported; the owner shuts down in order
+            log.error("%s failed: %s: %s; shutting down", name, type(exc).__name__, exc)
+            log.debug("%s failure", name, exc_info=exc)
+            self.failures.append(exc)
+            self.failed.set()
+
+    async def wait(self, stop: asyncio.Event) -> None:
+        """Until ``stop`` is set or a task has failed."""
+        waiters = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(self.failed.wait())]
+        try:
+            await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waiters:
+                w.cancel()
+            await asyncio.gather(*waiters, return_exceptions=True)
+
+    @staticmethod
+    async def cancel(tasks: Iterable[asyncio.Task[None]]) -> None:
+        """Cancel ``tasks`` and wait until each has ended."""
+        pending = [t for t in tasks if not t.done()]
+        for task in pending:
+            task.cancel()
+        await asyncio.gather(*pending, return_exceptions=True)
+
+    async def finish(self, tasks: Iterable[asyncio.Task[None]], timeout_s: float) -> None:
+        """Give ``tasks`` (stopped already) ``timeout_s`` to end by themselves, then cancel them."""
+        pending = [t for t in tasks if not t.done()]
+        if not pending:
+            return
+        _, late = await asyncio.wait(pending, timeout=timeout_s)
+        for task in late:
+            log.error("%s did not end %.0f s after its stop; cancelled", task.get_name(), timeout_s)
+        await self.cancel(late)
