@@ -4,7 +4,7 @@ Each cell keeps the log-odds l = log(p / (1 − p)) of being occupied. For every
 inverse sensor model lowers l in the cells a beam passed through and raises it in the cell
 where the beam ended (a beam at or beyond max range marks only free space, up to
 ``usable_range``). Per scan a cell is updated once: "hit" wins over "passed through".
-The result is written as a ROS map_server map (trinary PGM + YAML, specs/zenoh-ros2.md §4).
+The result is written as a ROS map_server map (trinary PGM + YAML, docs/protocols/zenoh-ros2.md §5).
 """
 
 from __future__ import annotations

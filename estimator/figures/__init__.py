@@ -1,4 +1,6 @@
-"""Scripts that reproduce the seed lecture's figures as PNG files (matplotlib: the 'plot' extra).
+"""Scripts that reproduce the lecture's figures as PNG files (matplotlib: the 'plot' extra).
+
+The lecture and its figures' parameters: docs/estimator-models.md §6.
 
 ``python -m estimator.figures OUTDIR`` writes every figure. Each module keeps the numbers
 behind its figure in a plain function (tests check those statistics, not the pictures):

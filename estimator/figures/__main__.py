@@ -1,4 +1,4 @@
-"""``python -m estimator.figures OUTDIR [--seed N] [--only NAME ...]``: write the seed's figures."""
+"""``python -m estimator.figures OUTDIR [--seed N] [--only NAME ...]``: write the figures."""
 
 from __future__ import annotations
 

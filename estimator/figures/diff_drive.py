@@ -1,9 +1,11 @@
-"""The seed's differential-drive sampling example: 100 robots, three command/noise settings.
+"""The lecture's differential-drive sampling example: 100 robots, three command/noise settings.
+
+The example and its parameters: docs/estimator-models.md §6.1.
 
 x0 = (0, 0, π/4), L = 0.3 m, r = 0.05 m, N = 100; u = (3, 3) with α = 0.05; u = (3, −3) with
 α = 0.05; u = (3, −3) with α1,2 = 0.05 and α3,4 = 0.15. The samples are propagated over a few
 steps of Δt (each step draws fresh wheel noise). Headings use the physical sign (u_r − u_l):
-u = (3, −3) spins the robot clockwise, where the seed's figure (u_l − u_r) spins it the other way.
+u = (3, −3) spins the robot clockwise; the lecture's figure (u_l − u_r) spins it the other way.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""MCL with six landmarks (the seed's landmark-based MCL example).
+"""MCL with six landmarks (the lecture's landmark-based MCL example, docs/estimator-models.md §6.5).
 
 The robot is commanded around a loop with (v, ω); its true motion is the book's velocity model
 with noise, so the commanded path (what odometry believes) drifts away from the true one. Each

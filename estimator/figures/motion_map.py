@@ -1,4 +1,5 @@
-"""Motion with a map: free-space samples vs samples that respect the map (the seed's figure).
+"""Motion with a map: free-space samples vs samples that respect the map (the lecture's figure;
+docs/estimator-models.md §6.3).
 
 A robot drives 1.6 m forward along a corridor and turns left; the odometry model's cloud
 reaches into the walls. sample_motion_model_with_map redraws every sample that lands in an

@@ -1,4 +1,6 @@
-"""MCL with a range finder (the seed's sonar-array example), on the TurtleBot3 World map.
+"""MCL with a range finder (the lecture's sonar-array example), on the TurtleBot3 World map.
+
+The example: docs/estimator-models.md §6.5.
 
 Global localisation: the particles start uniform over free space; the robot drives a path
 through the cylinder field; 60-beam scans are simulated with the estimator's exact ray caster

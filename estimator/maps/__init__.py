@@ -1,8 +1,9 @@
-"""Maps of the seed lecture: occupancy grids (location-based) and landmark lists (feature-based).
+"""Maps of the lecture: occupancy grids (location-based) and landmark lists (feature-based).
 
 Occupancy grids load from ROS map_server files: a small YAML file (``image``, ``resolution``,
 ``origin``, ``negate``, ``occupied_thresh``, ``free_thresh``, optional ``mode``) beside a PGM
-(P5/P2, 8 or 16 bit) or 8-bit PNG image (specs/zenoh-ros2.md §4, specs/estimator.md §5.2).
+(P5/P2, 8 or 16 bit) or 8-bit PNG image (docs/protocols/zenoh-ros2.md §5,
+docs/estimator-models.md §5.2).
 Both are parsed here by hand so the estimator keeps to numpy alone.
 
 Cell values follow nav_msgs/OccupancyGrid: -1 unknown, 0 free, 100 occupied (scale and raw

@@ -68,7 +68,8 @@ class OccupancyGrid:
 
     @cached_property
     def free_mask(self) -> np.ndarray:
-        """(H, W) bool: cells known free (value 0), as nav2_amcl reads a map (spec §2.4)."""
+        """(H, W) bool: cells known free (value 0), as nav2_amcl reads a map (§2.4 of
+        docs/estimator-models.md)."""
         m = self.data == FREE
         m.setflags(write=False)
         return m

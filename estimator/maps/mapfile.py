@@ -25,7 +25,7 @@ BUILTIN_MAPS: dict[str, Path] = {
 
 @dataclass(frozen=True, slots=True)
 class MapMetadata:
-    """The fields of a map_server YAML file (specs/zenoh-ros2.md §4)."""
+    """The fields of a map_server YAML file (docs/protocols/zenoh-ros2.md §5)."""
 
     image: Path
     resolution: float
@@ -152,7 +152,7 @@ def parse_map_yaml(text: str, base_dir: Path) -> MapMetadata:
 def _occupancy_from_shade(
     shade: np.ndarray, alpha: np.ndarray | None, meta: MapMetadata
 ) -> np.ndarray:
-    """Pixel shade → cell value, as nav2 map_server's loadMapFromFile (zenoh-ros2.md §4)."""
+    """Shade → cell value, as map_server's loadMapFromFile (docs/protocols/zenoh-ros2.md §5)."""
     if alpha is not None and meta.mode == "trinary":
         # Trinary averages alpha in with the colour channels (map_server behaviour, UNCONFIRMED for nav2).
         shade = (shade * 3.0 + alpha) / 4.0

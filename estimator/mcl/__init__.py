@@ -1,9 +1,11 @@
-"""Monte Carlo Localization (the seed's MCL loop; Probabilistic Robotics ch. 4 and 8).
+"""Monte Carlo Localization (Probabilistic Robotics ch. 4 and 8).
+
+The loop and its variants: docs/estimator-models.md §1.8–§1.10, §6.5.
 
 - :mod:`.filter`: :class:`MonteCarloLocalization` and :class:`MCLConfig`;
 - :mod:`.resampling`: stable log-weight normalisation, ESS, low-variance resampling;
 - :mod:`.kld`: KLD-sampling bound and bins;
-- :mod:`.landmarks`: the landmark model as an MCL sensor model (the seed's landmark MCL);
+- :mod:`.landmarks`: the landmark model as an MCL sensor model (the lecture's landmark MCL);
 - :mod:`.estimate`: clustering and the :class:`PoseEstimate` (3×3 and ROS 6×6 covariance).
 """
 

@@ -1,4 +1,4 @@
-"""The pose estimate of a particle set (spec estimator.md §2.4, nav2_amcl's clustering).
+"""The pose estimate of a particle set (nav2_amcl's clustering, docs/estimator-models.md §2.4).
 
 Particles are binned on AMCL's grid (0.5 m × 0.5 m × 10°); occupied bins that touch in the
 26-neighbourhood (θ wrapping at ±π) form clusters. Unlike AMCL only bins holding at least

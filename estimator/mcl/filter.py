@@ -1,6 +1,6 @@
-"""Monte Carlo Localization: the seed's MCL loop with Augmented MCL and KLD-sampling.
+"""Monte Carlo Localization: the MCL loop with Augmented MCL and KLD-sampling.
 
-One cycle (the seed's "MCL revisited"; Probabilistic Robotics Tables 8.2–8.4):
+One cycle (docs/estimator-models.md §6.5 and §1.9–§1.10; Probabilistic Robotics Tables 8.2–8.4):
 1. predict — every particle through sample_motion_model_odometry with the odometry step;
 2. weight  — log-likelihoods from the sensor model, added to the log weights and
    normalised stably (any model with ``log_likelihood(particles, z, aux) -> (M,)``: the beam
@@ -128,7 +128,7 @@ def subsample_beams(ranges: np.ndarray, max_beams: int) -> np.ndarray:
 
     ranges: (B,) — NaN = no data (dropped), 0 = no return (kept only when too few valid
     returns remain: subsampling first and dropping afterwards can leave a third of the beams,
-    spec §2.6). Returns sorted (≤ max_beams,) int64.
+    docs/estimator-models.md §2.6). Returns sorted (≤ max_beams,) int64.
     """
     r = np.asarray(ranges)
     valid = np.flatnonzero(np.isfinite(r) & (r > 0))

@@ -1,11 +1,13 @@
-"""KLD-sampling: an adaptive particle count (Probabilistic Robotics Table 8.4; Fox 2003; spec §1.10).
+"""KLD-sampling: an adaptive particle count (Probabilistic Robotics Table 8.4; Fox 2003).
+
+Sources and nav2_amcl's variant: docs/estimator-models.md §1.10.
 
 Particles are counted into a histogram over (x, y, θ); with k occupied bins, drawing
 M_χ = (k−1)/(2ε) · [1 − 2/(9(k−1)) + √(2/(9(k−1)))·z_{1−δ}]³ samples keeps the KL divergence
 between the sample-based and the true posterior below ε with probability 1 − δ
 (Wilson–Hilferty approximation of the χ² quantile).
 
-Two deliberate departures from nav2_amcl (spec §1.10): z is the normal quantile z_{1−δ}
+Two deliberate departures from nav2_amcl: z is the normal quantile z_{1−δ}
 (AMCL's pf_z = 0.99 is fed in directly as z, which means δ ≈ 0.16), and k ≤ 1 gives the
 minimum count as in the book (AMCL returns max_particles there).
 """

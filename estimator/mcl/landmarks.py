@@ -1,6 +1,7 @@
 """MCL with a feature map: the landmark model as a :class:`~estimator.mcl.filter.SensorModel`.
 
-The seed's landmark-based MCL uses landmark_model_known_correspondence in its weighting line;
+The lecture's landmark-based MCL (docs/estimator-models.md §6.5) weights with
+landmark_model_known_correspondence;
 this adapter gives it the (particles, z, aux) call of the range models, with z the features
 (F, 3) [range m, bearing rad, signature] and aux their correspondences (F,) (−1 or N = none).
 """

@@ -1,4 +1,5 @@
-"""Importance weights and resampling (Probabilistic Robotics §4.3, Table 4.4; spec §1.8).
+"""Importance weights and resampling (Probabilistic Robotics §4.3, Table 4.4;
+docs/estimator-models.md §1.8).
 
 Weights live in log space until they are normalised (a product of 60 beam densities
 underflows a float64 long before it means anything); normalising subtracts the maximum first.

@@ -1,10 +1,12 @@
-"""Motion models of the seed lecture and Probabilistic Robotics ch. 5 (pure numpy).
+"""Motion models of the lecture and Probabilistic Robotics ch. 5 (pure numpy).
+
+The models and their sources: docs/estimator-models.md §1.1–§1.4, §2.3, §6.1–§6.3.
 
 - :mod:`.odometry`: sample_motion_model_odometry / motion_model_odometry (Tables 5.5, 5.6)
   with nav2's in-place and reverse guards;
 - :mod:`.velocity`: the book's velocity model with γ̂ (Tables 5.1, 5.3);
-- :mod:`.diff_drive`: the seed's wheel-velocity differential drive, (u_l, u_r) and (u_tr, u_rot);
-- :mod:`.car`: the seed's simple car models, versions 1–3;
+- :mod:`.diff_drive`: the lecture's wheel-velocity differential drive, (u_l, u_r) and (u_tr, u_rot);
+- :mod:`.car`: the lecture's simple car models, versions 1–3;
 - :mod:`.with_map`: sample_motion_model_with_map and p(x_t | u_t, x_{t−1}) · p(x_t | m);
 - :mod:`.noise`: sample(b²), prob(a, b²), angle helpers.
 """

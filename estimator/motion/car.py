@@ -1,12 +1,14 @@
-"""The seed's simple car models (kinematic bicycle), discretised like the diff drive.
+"""The lecture's simple car models (kinematic bicycle), discretised like the diff drive.
+
+The models: docs/estimator-models.md §6.2.
 
 Common kinematics: ẋ = v cosθ, ẏ = v sinθ, θ̇ = (v/L) tanφ, L the car's length (axle
 distance) and φ the steering angle (ds = ρ dθ with ρ = L / tanφ).
 - version 1: state (x, y, θ),       action (v, φ)
 - version 2: state (x, y, θ, φ),    action (v, ω),  φ̇ = ω
 - version 3: state (x, y, θ, φ, v), action (a, ω),  φ̇ = ω, v̇ = a
-One explicit Euler step of Δt each; the samplers add the seed's action noise (step ④ of
-its summary): û1 = u1 + ε1, û2 = u2 + ε2 with ε1 ~ N(0, α1|u1| + α2|u2|),
+One explicit Euler step of Δt each; the samplers add the lecture's action noise (the last step
+of its recipe): û1 = u1 + ε1, û2 = u2 + ε2 with ε1 ~ N(0, α1|u1| + α2|u2|),
 ε2 ~ N(0, α3|u1| + α4|u2|) — variances by default, standard deviations with noise="std".
 """
 

@@ -1,21 +1,21 @@
-"""The seed's velocity-based differential drive (wheel angular velocities as the action).
+"""The lecture's velocity-based differential drive (wheel angular velocities as the action).
 
 State x = (x, y, θ); action u = (u_l, u_r), wheel angular velocities in rad/s; r the wheel
-radius, L the wheel separation. The seed's discretised model over Δt:
+radius, L the wheel separation. The discretised model over Δt (docs/estimator-models.md §6.1):
 
     x' = x + (r/2)(u_l + u_r) cosθ Δt
     y' = y + (r/2)(u_l + u_r) sinθ Δt
     θ' = θ + (r/L)(u_r − u_l) Δt
 
-Sign note: the seed writes θ̇ = (r/L)(u_l − u_r). In the ROS frame used everywhere in this
+Sign note: the lecture writes θ̇ = (r/L)(u_l − u_r). In the ROS frame used everywhere in this
 project (x forward, y left, yaw counter-clockwise) a faster right wheel turns the robot left,
 i.e. increases θ, so the physical sign is (u_r − u_l) (the same as firmware_sim/robot.py).
-With the seed's sign every heading change is mirrored; positions for a given heading agree.
+With the lecture's sign every heading change is mirrored; positions for a given heading agree.
 
-The seed's "real motion model": û_l = u_l + ε1, û_r = u_r + ε2 with
-ε1 ~ N(0, α1|u_l| + α2|u_r|), ε2 ~ N(0, α3|u_l| + α4|u_r|). The seed writes N(μ, σ²), so
+The lecture's "real motion model": û_l = u_l + ε1, û_r = u_r + ε2 with
+ε1 ~ N(0, α1|u_l| + α2|u_r|), ε2 ~ N(0, α3|u_l| + α4|u_r|). The lecture writes N(μ, σ²), so
 these are *variances* by default; ``noise="std"`` reads them as standard deviations instead
-(the form firmware_sim's WheelNoise uses — spec §1.1 warns not to mix the two).
+(the form firmware_sim's WheelNoise uses — docs/estimator-models.md §1.1: do not mix the two).
 
 The (u_tr, u_rot) form: u_tr = (u_l + u_r)/2, u_rot = u_r − u_l (physical sign), and
 ẋ = r·u_tr cosθ, ẏ = r·u_tr sinθ, θ̇ = (r/L)·u_rot. The seed omits the factor r in ẋ, ẏ
@@ -51,7 +51,7 @@ def action_noise_scales(
 ) -> tuple[float, float]:
     """Standard deviations of the two action noises: from α1|u1| + α2|u2| and α3|u1| + α4|u2|.
 
-    noise="variance": those sums are variances (the seed's N(0, ·)); "std": they are std.
+    noise="variance": those sums are variances (the lecture's N(0, ·)); "std": they are std.
     """
     a = [float(v) for v in alphas]
     if len(a) != 4 or any(not math.isfinite(v) or v < 0 for v in a):
@@ -75,7 +75,7 @@ def _noisy_action(
     """(û1, û2), each (m,): u1 + ε1, u2 + ε2 with the scales of :func:`action_noise_scales`.
 
     rng draws one (2, m) standard-normal block (rows ε1, ε2); shared by the diff-drive and
-    the simple-car samplers, which add the same action noise (the seed's step ④).
+    the simple-car samplers, which add the same action noise (the lecture's last step).
     """
     u1, u2 = float(u[0]), float(u[1])
     s1, s2 = action_noise_scales(u1, u2, alphas, noise)
@@ -101,7 +101,7 @@ def diff_drive_model(
     wheel_radius: float,
     wheel_separation: float,
 ) -> np.ndarray:
-    """The seed's discretised model (noise-free, or with û given per particle).
+    """The lecture's discretised model (noise-free, or with û given per particle).
 
     state: (M, 3) [x, y, θ]; u_l, u_r: scalars or (M,) rad/s. Returns (M, 3).
     """
@@ -127,7 +127,7 @@ def sample_diff_drive(
     *,
     noise: NoiseForm = "variance",
 ) -> np.ndarray:
-    """The seed's "sample differential drive" for all particles at once.
+    """The lecture's "sample differential drive" for all particles at once.
 
     u: (u_l, u_r) rad/s; particles: (M, 3) [x, y, θ]; dt s; r, L m; alphas (α1..α4).
     rng draws one (2, M) standard-normal block (rows ε1, ε2). Returns (M, 3).
@@ -148,7 +148,7 @@ def sample_diff_drive_reference(
     *,
     noise: NoiseForm = "variance",
 ) -> np.ndarray:
-    """Loop reference of :func:`sample_diff_drive`, the seed's seven lines per particle."""
+    """Loop reference of :func:`sample_diff_drive`, the lecture's seven lines per particle."""
     u_l, u_r = float(u[0]), float(u[1])
     s1, s2 = action_noise_scales(u_l, u_r, alphas, noise)
     eps = rng.standard_normal((2, len(particles)))
@@ -175,7 +175,7 @@ def sample_diff_drive_tr_rot(
     *,
     noise: NoiseForm = "variance",
 ) -> np.ndarray:
-    """The same sampler driven by (u_tr, u_rot): the noise stays on the wheels (the seed adds
+    """The same sampler driven by (u_tr, u_rot): the noise stays on the wheels (the lecture adds
     it to the wheel velocities), so this converts and calls :func:`sample_diff_drive`."""
     u_l, u_r = tr_rot_to_wheels(float(u[0]), float(u[1]))
     return sample_diff_drive(

@@ -1,4 +1,4 @@
-"""Noise primitives of Probabilistic Robotics §5.2 (spec estimator.md §1.1).
+"""Noise primitives of Probabilistic Robotics §5.2 (docs/estimator-models.md §1.1).
 
 The book writes ``sample(b²)`` for a zero-mean draw of variance b² and ``prob(a, b²)`` for
 the zero-mean normal density of variance b² at a. Every model in this package passes a

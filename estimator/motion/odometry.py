@@ -1,4 +1,5 @@
-"""The odometry motion model (Probabilistic Robotics §5.4; spec estimator.md §1.2, §1.3, §2.3).
+"""The odometry motion model (Probabilistic Robotics §5.4; docs/estimator-models.md §1.2, §1.3,
+§2.3).
 
 The relative motion between two odometry poses is read as a rotation δrot1, a translation
 δtrans and a second rotation δrot2. The sampler perturbs the three with zero-mean normals of
@@ -98,7 +99,7 @@ def sample_motion_model_odometry(
 
     u: (odom_prev (3,), odom_now (3,)) — two odometry poses [x, y, θ] (odom frame).
     particles: (M, 3) float64 [x, y, θ] at t−1 (map frame).
-    alphas: (α1, α2, α3, α4), variances per squared motion (spec §1.2).
+    alphas: (α1, α2, α3, α4), variances per squared motion (docs/estimator-models.md §1.2).
     rng: the only source of randomness; draws one (3, M) standard-normal block
     (rows: rot1, trans, rot2) so :func:`sample_motion_model_odometry_reference` agrees.
     out: optional (M, 3) buffer for the result (may be ``particles`` itself).

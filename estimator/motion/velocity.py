@@ -1,4 +1,4 @@
-"""The book's velocity motion model (Probabilistic Robotics §5.3; spec estimator.md §1.4).
+"""The book's velocity motion model (Probabilistic Robotics §5.3; docs/estimator-models.md §1.4).
 
 Control u = (v, ω): translational and rotational velocity held for Δt. The noisy velocities
 v̂, ω̂ and the final extra rotation γ̂ are zero-mean normals of the book's variances

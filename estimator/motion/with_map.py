@@ -1,8 +1,8 @@
-"""Motion with a map (the seed's "Motion and maps"; Probabilistic Robotics §5.5).
+"""Motion with a map (Probabilistic Robotics §5.5; docs/estimator-models.md §6.3).
 
 p(x_t | u_t, x_{t−1}, m) ≈ η · p(x_t | u_t, x_{t−1}) · p(x_t | m): the free-space motion model
 times a map prior that is zero where the robot cannot be. The sampler draws from the free-space
-model and redraws every pose whose prior is zero, up to a bounded number of tries (the seed's
+model and redraws every pose whose prior is zero, up to a bounded number of tries (the lecture's
 do … until π > 0 loop has no bound; a pose boxed in by walls would loop forever).
 """
 
@@ -52,7 +52,7 @@ def sample_motion_model_with_map(
     *,
     max_tries: int = 100,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The seed's sample_motion_model_with_map for all particles at once.
+    """The lecture's sample_motion_model_with_map for all particles at once.
 
     u: the control, passed through to ``sample_motion_model(u, particles, rng)`` (e.g. a
     ``functools.partial`` of :func:`sample_motion_model_odometry` with its alphas).
@@ -82,7 +82,7 @@ def motion_model_with_map(
     motion_model: Callable[[np.ndarray, Any, np.ndarray], np.ndarray],
     map_prior: MapPrior,
 ) -> np.ndarray:
-    """The seed's motion_model_with_map: p(x_t | u_t, x_{t−1}) · p(x_t | m), unnormalised.
+    """The lecture's motion_model_with_map: p(x_t | u_t, x_{t−1}) · p(x_t | m), unnormalised.
 
     x_t: (K, 3) hypotheses; x_prev: (3,) or (K, 3); motion_model(x_t, u, x_prev) → (K,)
     (e.g. a partial of :func:`motion_model_odometry`). Returns (K,) float64.

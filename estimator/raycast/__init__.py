@@ -1,16 +1,18 @@
-"""Ray casting on an occupancy grid: the expected range z* of the beam model (spec §1.5, §3).
+"""Ray casting on an occupancy grid: the expected range z* of the beam model.
+
+Sources: docs/estimator-models.md §1.5 (the beam model), §2.4 (nav2_amcl), §3 (ray casting).
 
 A ray starts at the sensor (x, y) with heading θ and stops where it first enters a *blocked*
 cell: occupied, unknown (unless ``unknown_is_obstacle=False``) or off the map, as nav2_amcl's
-``map_calc_range`` does (spec §2.4). The range is clipped to ``max_range``; a ray that starts
+``map_calc_range`` does (§2.4). The range is clipped to ``max_range``; a ray that starts
 in a blocked cell has range 0.
 
 Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors.md):
 - ``raycast_reference``: cell-by-cell grid traversal (Amanatides & Woo 1987), a plain loop.
 - ``"exact"``: the same traversal vectorised over rays (all rays step one cell together).
-- ``"march"``: ray marching on the Euclidean distance transform (range_libc's RM, spec §3.1),
+- ``"march"``: ray marching on the Euclidean distance transform (range_libc's RM, §3.1),
   with a conservative step, so it is exact too (equal to the traversal up to 1e-6 cells).
-- ``"lut"``: a precomputed table over free sub-cells × θ bins (spec §3.3), built with
+- ``"lut"``: a precomputed table over free sub-cells × θ bins (§3.3), built with
   ``"march"`` and cached on disk keyed by the map's hash. A lookup is read at the sub-cell
   centre and corrected for the pose's offset along the ray; the residual error comes from the
   θ bin and the offset across the ray (TurtleBot3 World: 95.7 % of rays within one cell of

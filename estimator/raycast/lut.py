@@ -1,4 +1,7 @@
-"""The free-sub-cell × θ lookup table (spec §3.3), built with the marcher and cached on disk."""
+"""The free-sub-cell × θ lookup table, built with the marcher and cached on disk.
+
+The idea: docs/estimator-models.md §3.3.
+"""
 
 from __future__ import annotations
 

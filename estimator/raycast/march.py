@@ -1,4 +1,7 @@
-"""Exact Euclidean distance transform and ray marching on it (range_libc's RM, spec §3.1)."""
+"""Exact Euclidean distance transform and ray marching on it (range_libc's RM).
+
+RM: docs/estimator-models.md §3.1.
+"""
 
 from __future__ import annotations
 

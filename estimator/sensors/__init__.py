@@ -1,4 +1,7 @@
-"""Measurement models of the seed lecture: beam, likelihood field, landmarks; and learning Θ."""
+"""Measurement models: beam, likelihood field, landmarks; and learning Θ.
+
+The models and their sources: docs/estimator-models.md §1.5–§1.7, §6.4.
+"""
 
 from estimator.sensors.beam import (
     BeamModel,

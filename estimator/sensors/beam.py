@@ -1,11 +1,12 @@
-"""The beam model of range finders (seed lecture; Probabilistic Robotics Table 6.1, spec §1.5).
+"""The beam model of range finders (Probabilistic Robotics Table 6.1;
+docs/estimator-models.md §1.5; every "§N" below is a section of that page).
 
 p(z^k | x, m) = z_hit·p_hit + z_short·p_short + z_max·p_max + z_rand·p_rand, with z* the range
 the map predicts (ray casting), and p(z | x, m) = Π_k p(z^k | x, m), computed as Σ_k log p.
 
 Readings as a LaserScan carries them (``BeamModel.log_likelihood``): 0.0 (and anything at or
 below ``range_min``, or ≥ max_range, or +inf) means "no return" and is scored as z = z_max,
-not as an obstacle at 0 m; NaN means "no data" and the beam is skipped (spec §2.2).
+not as an obstacle at 0 m; NaN means "no data" and the beam is skipped (§2.2).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class BeamModelParams:
     """Intrinsic parameters Θ of the beam model. z_hit + z_short + z_max + z_rand = 1.
 
     sigma_hit: m, std of p_hit; lambda_short: 1/m, rate of p_short; max_range: z_max in m
-    (3.5 m for the LDS-01, spec §2.5). Defaults: nav2's σ_hit and λ_short (spec §2.1) with
+    (3.5 m for the LDS-01, §2.5). Defaults: nav2's σ_hit and λ_short (§2.1) with
     mixture weights that sum to one.
     """
 
@@ -92,7 +93,7 @@ def beam_component_densities(
     zmax, sigma, lam = params.max_range, params.sigma_hit, params.lambda_short
     z_star = np.clip(np.asarray(z_star, dtype=np.float64), 0.0, zmax)  # ray casts end at z_max
     inside = (z >= 0.0) & (z <= zmax)
-    # Eq. 6.6: η = 1 / ∫₀^{z_max} N(z; z*, σ²) dz (a reciprocal, not a product: spec §1.5 pitfall)
+    # Eq. 6.6: η = 1 / ∫₀^{z_max} N(z; z*, σ²) dz (a reciprocal, not a product: §1.5)
     mass = normal_cdf((zmax - z_star) / sigma) - normal_cdf(-z_star / sigma)
     gauss = np.exp(-0.5 * ((z - z_star) / sigma) ** 2) / (math.sqrt(2.0 * math.pi) * sigma)
     p_hit = np.where(inside, gauss / np.maximum(mass, _TINY), 0.0)
@@ -202,7 +203,7 @@ def preprocess_ranges(ranges: Any, max_range: float, range_min: float = 0.0) -> 
     """LaserScan ranges → readings z for the beam model, (B,) float64.
 
     0.0 and anything ≤ range_min, ≥ max_range or +inf → max_range (no return); NaN stays NaN
-    (no data: skipped). nav2 rewrites ≤ range_min to range_max the same way (spec §2.2).
+    (no data: skipped). nav2 rewrites ≤ range_min to range_max the same way (§2.2).
     """
     r = np.asarray(ranges, dtype=np.float64).reshape(-1)
     z = np.where((r <= range_min) | (r >= max_range), max_range, r)
@@ -212,7 +213,7 @@ def preprocess_ranges(ranges: Any, max_range: float, range_min: float = 0.0) -> 
 def select_beams(z: np.ndarray, max_beams: int | None) -> np.ndarray:
     """Indices of at most max_beams beams spread evenly over the beams with data (non-NaN).
 
-    Subsampling after dropping NaN keeps max_beams usable beams (the spec §2.6 pitfall).
+    Subsampling after dropping NaN keeps max_beams usable beams (the §2.6 pitfall).
     """
     idx = np.nonzero(~np.isnan(z))[0]
     if max_beams is None or idx.size <= max_beams:
@@ -276,7 +277,7 @@ class BeamModel:
 
     grid: the map; params: BeamModelParams; caster: z* source (default: a LUT RayCaster with
     params.max_range); laser_pose: (x, y, yaw) of the sensor in the robot frame (TurtleBot3
-    burger: (−0.032, 0, 0), spec §2.5); max_beams: beams used per scan (evenly spread over the
+    burger: (−0.032, 0, 0), §2.5); max_beams: beams used per scan (evenly spread over the
     beams with data; None = all); range_min: readings at or below it are no-returns;
     table_step: m, quantisation of the fast log-density table (None = evaluate exactly).
     """

@@ -1,10 +1,11 @@
-"""Feature-based measurement model with known correspondence (seed lecture; PR Table 6.4).
+"""Feature-based measurement model with known correspondence (PR Table 6.4;
+docs/estimator-models.md §6.4).
 
 A feature f = (r, φ, s): range, bearing (robot frame) and signature of a landmark. With the
 correspondence c = j the predicted feature of pose x = (x, y, θ) is
 r̂ = √((m_jx − x)² + (m_jy − y)²), φ̂ = atan2(m_jy − y, m_jx − x) − θ, ŝ = s_j and
 q = prob(r − r̂, σ_r²) · prob(φ − φ̂, σ_φ²) · prob(s − s_j, σ_s²).
-Correspondences are 0-based here: c ∈ 0..N−1 names a landmark; c = N (the seed's N+1) or
+Correspondences are 0-based here: c ∈ 0..N−1 names a landmark; c = N (the book's N+1) or
 c < 0 means "no landmark in the map" and the feature contributes a factor 1.
 """
 

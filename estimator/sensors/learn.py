@@ -1,11 +1,12 @@
-"""Learning the beam model's intrinsic parameters from data (PR Table 6.2, spec §1.6).
+"""Learning the beam model's intrinsic parameters from data (PR Table 6.2;
+docs/estimator-models.md §1.6).
 
 Given readings z_i and the ranges z_i* the map predicts at the true poses, alternate
   E: e_i,c = η_i · z_c · p_c(z_i | z_i*)   with η_i = 1 / Σ_c z_c p_c   (c ∈ hit, short, max, rand)
   M: z_c = Σ_i e_i,c / |Z|;  σ_hit² = Σ e_i,hit (z_i − z_i*)² / Σ e_i,hit;
      λ_short = Σ e_i,short / Σ e_i,short z_i
 until the parameters stop changing. ``book_form=True`` uses the table's E-step as printed
-(η_i = 1 / Σ_c p_c, without the current z_c; spec §1.6 notes it is probably an erratum).
+(η_i = 1 / Σ_c p_c, without the current z_c; probably an erratum, docs/estimator-models.md §1.6).
 """
 
 from __future__ import annotations

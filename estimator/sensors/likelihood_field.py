@@ -1,9 +1,11 @@
-"""The likelihood-field range-finder model (Probabilistic Robotics Table 6.3, spec §1.7).
+"""The likelihood-field range-finder model (Probabilistic Robotics Table 6.3;
+docs/estimator-models.md §1.7).
 
 Each beam's end point is projected into the map; its density is
 z_hit·prob(dist, σ_hit²) + z_rand/z_max, with dist the distance from the end point to the
 nearest occupied cell (unknown cells are not obstacles, as nav2_amcl's distance field;
-spec §2.2). Max-range readings (and no-returns) are dropped; NaN beams are skipped.
+docs/estimator-models.md §2.2). Max-range readings (and no-returns) are dropped; NaN beams
+are skipped.
 The distance field is computed once, saturated at max_dist (nav2: 2 m), with the exact
 Euclidean distance transform of estimator.raycast.
 """
