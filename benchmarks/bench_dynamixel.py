@@ -20,7 +20,7 @@ from _machine import command_line, machine_line
 from drivers.dynamixel import protocol as dxl
 
 OPENCR_ID = 200
-OPENCR_READ_LENGTH = 172  # addresses 10..181, spec §2.4
+OPENCR_READ_LENGTH = 172  # addresses 10..181, docs/protocols/opencr.md §4
 
 
 def rate(fn: Callable[[], None], ops_per_call: int, seconds: float) -> float:

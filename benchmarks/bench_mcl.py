@@ -1,4 +1,4 @@
-"""MCL benchmark: median ms per full update (predict + weight + resample), issue 4 §6.
+"""MCL benchmark: median ms per full update (predict + weight + resample).
 
     .venv/bin/python benchmarks/bench_mcl.py [--maps turtlebot3_world office_rplidar]
         [--particles 500 2000 10000 50000] [--beams 60 180 360] [--repeats 9] [--max-range 3.5]

@@ -1,4 +1,4 @@
-"""Ray-casting benchmark: rays/s, build time, memory and error of each method (issue 4 §6).
+"""Ray-casting benchmark: rays/s, build time, memory and error of each method.
 
     .venv/bin/python benchmarks/bench_raycast.py [--maps turtlebot3_world office_rplidar]
         [--poses 2000] [--beams 60] [--repeats 7] [--max-range 3.5]

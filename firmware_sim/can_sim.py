@@ -8,8 +8,8 @@ The node sits in front of the same wheel motors as the OpenCR emulator
 - every 100 ms: ROBOT_STATUS, and SIM_GROUND_TRUTH (the true pose, emulator only);
 - VELOCITY_COMMAND sets the wheels' goal velocities as the OpenCR firmware does (same
   clamps and 0.229 rpm units); MOTOR_CONTROL switches torque;
-- watchdog: without a HEARTBEAT for 0.5 s (as the OpenCR firmware, protocols.md §2.6), or a
-  VELOCITY_COMMAND for 0.5 s, the wheels stop; host frames failing their checks are counted
+- watchdog: without a HEARTBEAT for 0.5 s (as the OpenCR firmware, docs/protocols/opencr.md §6),
+  or a VELOCITY_COMMAND for 0.5 s, the wheels stop; host frames failing their checks are counted
   and reported in ROBOT_STATUS.
 
 Transports, from the spec string: ``socketcand:HOST:PORT[:CHANNEL]`` serves the bus with

@@ -1,6 +1,6 @@
 """A DYNAMIXEL Protocol 2.0 slave engine that behaves as Dynamixel2Arduino's ``Slave`` does.
 
-The OpenCR firmware answers the host through this library (protocols.md §2.2), so an
+The OpenCR firmware answers the host through this library (docs/protocols/opencr.md §2), so an
 emulator of the board copies its rules rather than those of a real DYNAMIXEL motor:
 
 - only Ping, Read and Write to the slave's own ID are answered; broadcast, other IDs,
@@ -53,7 +53,7 @@ __all__ = [
     "WriteCallback",
 ]
 
-# Status error numbers (protocols.md §1.6).
+# Status error numbers (docs/protocols/dynamixel.md §6).
 _log = logging.getLogger(__name__)
 
 ERR_INSTRUCTION = 2

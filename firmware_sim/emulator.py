@@ -66,7 +66,7 @@ class EmulatorConfig:
     # Lidar (lidar engineer): link, "lds01" | "lds02", noise model.
     lidar_link: Path | None = None
     lidar: str = "lds01"
-    lidar_noise: LidarNoise = field(default_factory=LidarNoise)  # the seed's four beam errors
+    lidar_noise: LidarNoise = field(default_factory=LidarNoise)  # the beam model's four error types
     lidar_autostart: bool = False  # LDS-01 streams from power-up (units after Oct 2017), no 'b'
     world: str = "turtlebot3_world"  # what the lidar senses (world engineer's load_world)
     moving_obstacles: int = 0  # seeded people walking in a geometry world ("unexpected objects")

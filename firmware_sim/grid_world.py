@@ -1,4 +1,6 @@
-"""A world made of an occupancy grid (ROS map_server map, zenoh-ros2.md §4) for the emulators.
+"""A world made of an occupancy grid (ROS map_server map) for the emulators.
+
+The map format: docs/protocols/zenoh-ros2.md §5.
 
 A ray stops where it enters the first occupied cell: an exact cell traversal (Amanatides &
 Woo 1987), vectorised over all rays at once. Distances are exact to the cell boundary.

@@ -1,11 +1,11 @@
-"""The emulated robot's true pose on Zenoh: ``NS/sim/ground_truth`` (DESIGN.md "Zenoh keys").
+"""The emulated robot's true pose on Zenoh: ``NS/sim/ground_truth`` (README, "Keys").
 
 Used by ``python -m firmware_sim`` when given a Zenoh option, so a bridge in another process
 (or anyone) can compare its estimate with the truth. Payload: JSON
 ``{"stamp", "x", "y", "yaw"}`` (epoch s, m, m, rad in (-π, π]) at 25 Hz (≥ 20 Hz required).
 
-firmware_sim does not import the bridge (import direction, DESIGN.md), so the few lines of
-Zenoh configuration live here too; the flags mean what they mean for ``tb3-bridge``.
+firmware_sim does not import the bridge (import direction: README, "Architecture"), so the
+few lines of Zenoh configuration live here too; the flags mean what they mean for ``tb3-bridge``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Byte-level LDS-01 emulator on a PTY (protocols.md §4), sensing a simulated world.
+"""Byte-level LDS-01 emulator on a PTY (docs/protocols/lds.md §1–§4), sensing a simulated world.
 
 The emulated unit waits for 'b' (or streams from power-up with ``autostart=True``, as
 units built after Oct 2017 do), stops on 'e', and ignores every other byte. It turns at
@@ -6,7 +6,7 @@ units built after Oct 2017 do), stops on 'e', and ignores every other byte. It t
 its last reading has been taken plus the time the packet needs on a 230400-baud line,
 on an asyncio timer, so the stream has the real device's pace. Each reading is ray-cast
 from where the sensor was at that reading's own time (``SimRobot.pose_at``), with the
-mounting offset of the model (estimator.md §2.5), then passed through the beam error
+mounting offset of the model (docs/estimator-models.md §2.5), then passed through the beam error
 model of :mod:`firmware_sim.lidar_noise`.
 """
 

@@ -1,4 +1,4 @@
-"""Byte-level LDS-02 (LDROBOT LD08) emulator on a PTY (protocols.md §5).
+"""Byte-level LDS-02 (LDROBOT LD08) emulator on a PTY (docs/protocols/lds.md §5–§8).
 
 Transmit-only, as the real sensor: from power-up it streams 47-byte frames of 12 points
 at 115200 baud, sampling at 2.3 kHz while turning clockwise at about 6 revolutions per

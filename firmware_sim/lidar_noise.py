@@ -1,4 +1,6 @@
-"""Range-finder errors for the lidar emulators: the seed's four beam error types.
+"""Range-finder errors for the lidar emulators: the beam model's four error types.
+
+The error types: docs/estimator-models.md §1.5, §6.4.
 
 Seed, "Beam models of range finders": a reading is drawn from a mixture of
   (1) measurement noise, Gaussian N(z*, σ_hit²) around the true range z*,
@@ -7,7 +9,7 @@ Seed, "Beam models of range finders": a reading is drawn from a mixture of
   (4) random readings, uniform on [0, z_max),
 with weights (1 − p_short − p_max − p_rand, p_short, p_max, p_rand).
 
-The devices report "no return" as 0 (protocols.md §4.3), so the emulators send 0 for a
+The devices report "no return" as 0 (docs/protocols/lds.md §3), so the emulators send 0 for a
 failure and for anything outside the sensor's range limits (0.12-3.5 m on the LDS-01).
 A beam with nothing within range (z* = ∞) is a failure too, unless a short or random
 reading puts something in front of it.
@@ -29,7 +31,7 @@ class LidarNoise:
     """Mixture weights and parameters of the four error types (seeded through ``rng``).
 
     The defaults are plausible for an LDS-01 indoors: σ_hit 1 cm (the Gazebo TurtleBot3
-    model's lidar noise, estimator.md §2.5), 2 % short readings with λ_short = 1/m, 2 %
+    model's lidar noise, docs/estimator-models.md §2.5), 2 % short readings with λ_short = 1/m, 2 %
     failures, 1 % random readings. ``LidarNoise.off()`` gives exact ranges.
     """
 
@@ -129,8 +131,8 @@ class LidarNoise:
 def lds01_intensity(ranges_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Plausible LDS-01 intensities (u16): strong up close, fading with range; 0 for no return.
 
-    The unit is not documented (spec §4.2 only gives the field); the shape, not the scale,
-    is what a consumer may rely on.
+    The unit is not documented (docs/protocols/lds.md §2 only gives the field); the shape, not
+    the scale, is what a consumer may rely on.
     """
     r = np.asarray(ranges_m, dtype=np.float64)
     base = 4000.0 * np.exp(-r / 1.5) + 200.0
@@ -139,8 +141,8 @@ def lds01_intensity(ranges_m: np.ndarray, rng: np.random.Generator) -> np.ndarra
 
 
 def lds02_confidence(ranges_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Plausible LD08 confidence bytes: about 228 at 0.22 m (the e-manual's example points,
-    spec §5.2), falling with range; 0 for no return."""
+    """Plausible LD08 confidence bytes: about 228 at 0.22 m (the e-Manual's example points,
+    docs/protocols/lds.md §6), falling with range; 0 for no return."""
     r = np.asarray(ranges_m, dtype=np.float64)
     value = 232.0 - 12.0 * r + 3.0 * rng.standard_normal(r.shape)
     return np.where(r > 0, np.clip(np.rint(value), 1, 255), 0).astype(np.int64)

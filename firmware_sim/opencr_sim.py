@@ -1,6 +1,6 @@
 """The OpenCR board running the TurtleBot3 ROS 2 firmware, byte for byte on a PTY.
 
-What the host sees (protocols.md §2): DYNAMIXEL ID 200, model 0x5000, firmware 5, the
+What the host sees (docs/protocols/opencr.md): DYNAMIXEL ID 200, model 0x5000, firmware 5, the
 Dynamixel2Arduino slave rules (firmware_sim.dxl_slave) over the §2.3 control table, and
 the firmware's reactions (§2.5, §2.6):
 

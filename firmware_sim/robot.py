@@ -5,11 +5,11 @@ shares one :class:`SimRobot`, so they all see the same motion.
 
 Kinematics (ROS frame: x forward, y left, yaw counter-clockwise):
     v = r (u_l + u_r) / 2,   θ̇ = (r / L) (u_r − u_l)
-with wheel angular velocities u in rad/s, radius r and separation L. The seed lecture
-writes θ̇ = (r/L)(u_l − u_r); in the ROS frame a faster right wheel turns left, so the
-physical sign is the one above.
+with wheel angular velocities u in rad/s, radius r and separation L. The lecture
+(docs/estimator-models.md §6.1) writes θ̇ = (r/L)(u_l − u_r); in the ROS frame a faster right
+wheel turns left, so the physical sign is the one above.
 
-Real motion is noisy (the seed's "real motion model"): during each control period the
+Real motion is noisy (the lecture's "real motion model"): during each control period the
 actual wheel speeds are the commanded ones plus zero-mean Gaussian noise with standard
 deviation α1|u_l| + α2|u_r| (left) and α3|u_l| + α4|u_r| (right). Between noise draws the
 wheel speeds are constant, so the pose is integrated exactly along circular arcs.
@@ -41,7 +41,7 @@ Pose2D = tuple[float, float, float]
 
 @dataclass(frozen=True, slots=True)
 class WheelNoise:
-    """α1..α4 of the seed's differential-drive noise (std of wheel speed, per |u|)."""
+    """α1..α4 of the lecture's differential-drive noise (std of wheel speed, per |u|)."""
 
     alpha1: float = 0.0
     alpha2: float = 0.0
@@ -152,7 +152,7 @@ class SimRobot:
 
     @property
     def ground_wheel_velocity_rad_s(self) -> tuple[float, float]:
-        """Effective wheel speeds over the ground now (command + the seed's noise)."""
+        """Effective wheel speeds over the ground now (command + the lecture's noise)."""
         return self._actual
 
     @property

@@ -4,9 +4,10 @@ Two kinds of world share one small interface (:class:`World`):
 
 * :class:`GeometryWorld` — line segments (polygons become their edges) and solid discs,
   plus optional :class:`MovingObstacle` discs walking back and forth ("unexpected objects"
-  of the seed's beam model). Ray casts are exact and vectorised over many rays at once.
-* :class:`GridWorld` — a ROS map_server occupancy grid (zenoh-ros2.md §4); a ray stops at
-  the first occupied cell it enters (exact cell traversal, Amanatides & Woo).
+  of the beam model, docs/estimator-models.md §1.5). Ray casts are exact and vectorised over
+  many rays at once.
+* :class:`GridWorld` — a ROS map_server occupancy grid (docs/protocols/zenoh-ros2.md §5); a ray
+  stops at the first occupied cell it enters (exact cell traversal, Amanatides & Woo).
 
 A ray reports the distance to the first boundary it crosses at t ≥ 0 (segments are
 two-sided; a disc's rim counts from inside too), or ``np.inf`` when nothing lies within

@@ -1,15 +1,15 @@
 """The TurtleBot3 wheel motors (XL430-W250 / XM430-W210) as DYNAMIXEL devices, byte for byte.
 
 Unlike the OpenCR's library slave, a real DYNAMIXEL motor checks what it is told
-(protocols.md §1.6, §3): a Write must cover whole items of its control table, read-only
+(docs/protocols/xl430.md §6): a Write must cover whole items of its control table, read-only
 items and reserved bytes refuse it (ERR 7), EEPROM (0..63) is locked while torque is on
 (ERR 7), values out of range get ERR 4 and a Goal Velocity beyond the Velocity Limit
 ERR 6; a refused Write changes nothing. It answers Ping, Read, Write, Reg Write, Action,
 Reboot, Factory Reset, and on the bus Sync Read/Write, Fast Sync Read and Bulk Read/Write;
-broadcast instructions run silently except the reads and ping (§1.7); the Status Return
-Level (68) decides what else is answered.
+broadcast instructions run silently except the reads and ping (docs/protocols/dynamixel.md
+§7); the Status Return Level (68) decides what else is answered.
 
-Motion (velocity mode, spec §3): with torque on, the shaft turns at Goal Velocity
+Motion (velocity mode, docs/protocols/xl430.md §4): with torque on, the shaft turns at Goal Velocity
 (0.229 rpm units), ramped by Profile Acceleration when it is non-zero; with torque off,
 or in any other mode (not emulated), it stands still. Drive Mode bit 0 reverses both the
 command and the reported position/velocity. :class:`WheelMotors` mounts the pair on the
@@ -438,7 +438,7 @@ class MotorBus:
             found = [(m, r) for m, r in found if m.answers_reads()]
             if inst == Instruction.SYNC_READ:
                 return [encode_status(m.id, err, data) for m, (err, data) in found]
-            # LEN is 16 bits (protocols.md §1.1): a span no single reply can carry is ignored
+            # LEN is 16 bits (docs/protocols/dynamixel.md §1): a span no reply can carry is ignored
             if not found or 1 + len(found) * (length + 4) > 0xFFFF:
                 return []
             blocks = [(m.id, err, data.ljust(length, b"\x00")) for m, (err, data) in found]
