@@ -1,4 +1,4 @@
-"""``tb3-bridge``: the command line (DESIGN.md "Command line").
+"""``tb3-bridge``: the command line (documented in README and docs/bridge.md).
 
 Every flag maps to one field of :class:`~bridge.config.BridgeConfig` (its ``dest`` is the dotted
 field name); flags not given leave the TOML file's value (``--config``) or the default in place.
@@ -6,7 +6,7 @@ field name); flags not given leave the TOML file's value (``--config``) or the d
 Subcommands ``sim`` and ``run`` are the service (bridge/service/sim.py, bridge/service/core.py). Other tools
 plug in without editing this file: a module ``bridge/cmd_<name>.py`` that defines ``HELP: str``,
 ``add_arguments(parser)`` and ``main(args, config) -> int`` becomes ``tb3-bridge <name>``
-(``<name>`` with ``_`` shown as ``-``). For ``replay``, whose flags of DESIGN.md are declared here,
+(``<name>`` with ``_`` shown as ``-``). For ``replay``, whose documented flags are declared here,
 ``bridge/cmd_replay.py`` adds its own extra flags and does the work; until it exists ``replay``
 says so and exits with status 2.
 """
@@ -287,7 +287,7 @@ def _sim_parser(sub: Any) -> None:
         "--wheel-noise",
         metavar="A1,A2,A3,A4",
         dest="sim.wheel_noise",
-        help="the seed's wheel-speed noise α1..α4: std of each wheel's ground speed per |u_l|, "
+        help="wheel-speed noise α1..α4: std of each wheel's ground speed per |u_l|, "
         "|u_r| (slip the encoders do not see; 0,0,0,0 for exact odometry) (default: "
         + ",".join(f"{a:g}" for a in D.sim.wheel_noise)
         + ")",

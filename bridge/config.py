@@ -85,7 +85,8 @@ class ZenohSettings:
 @dataclass(frozen=True, slots=True)
 class Ros2Settings:
     mode: str = "off"  # off | bridge (zenoh-bridge-ros2dds keys) | rmw_zenoh
-    domain_id: int = 0  # ROS_DOMAIN_ID, first chunk of rmw_zenoh keys (zenoh-ros2.md §2b)
+    # ROS_DOMAIN_ID, the first chunk of rmw_zenoh keys (docs/protocols/zenoh-ros2.md §2.2)
+    domain_id: int = 0
     namespace: str = ""  # ROS namespace of the rmw_zenoh topics; "" = root (/amcl_pose)
     node_name: str = "tb3_bridge"  # the node rmw_zenoh tools show (ros2 node list)
     distro: str = "jazzy"  # jazzy: RIHS01 type hashes; humble: TypeHashNotSupported
@@ -135,8 +136,8 @@ class EstimatorSettings:
     # None: the emulator's start pose (sim), global localization (run)
     initial_pose: InitialPose | None = None
     particles: int | None = None  # None: MCLConfig's default
-    particles_hz: float = 2.0  # NS/particles is "at most a few Hz" (DESIGN.md)
-    status_hz: float = 1.0  # NS/status "at 1 Hz" (DESIGN.md)
+    particles_hz: float = 2.0  # NS/particles: at most a few Hz (README, "Keys")
+    status_hz: float = 1.0  # NS/status: 1 Hz (README, "Keys")
 
     def __post_init__(self) -> None:
         if self.particles is not None and self.particles < 1:
@@ -154,8 +155,9 @@ class SimSettings:
     world: str = "turtlebot3_world"  # built-in name or a world JSON path
     drive: str = "patrol"  # patrol | zenoh (take NS/cmd_vel)
     start_pose: tuple[float, float, float] | None = None  # None: the emulator's default spawn
-    ground_truth_hz: float = 25.0  # NS/sim/ground_truth, >= 20 Hz (DESIGN.md)
-    # the seed's α1..α4 (std of each wheel's ground speed per |u_l|, |u_r|; firmware_sim.robot):
+    ground_truth_hz: float = 25.0  # NS/sim/ground_truth, >= 20 Hz (README, "Keys")
+    # the lecture's α1..α4 (docs/estimator-models.md §6.1) as std of each wheel's ground speed
+    # per |u_l|, |u_r| (firmware_sim.robot):
     # slip that the encoders do not see, so odometry drifts from the truth as on a real floor
     wheel_noise: tuple[float, float, float, float] = (0.1, 0.02, 0.02, 0.1)
     moving_obstacles: int = 0  # seeded people walking in the world (geometry worlds)
@@ -195,7 +197,7 @@ class RecordSettings:
 @dataclass(frozen=True, slots=True)
 class BridgeConfig:
     command: str = "sim"
-    namespace: str = "tb3"  # first chunk(s) of every Zenoh key (DESIGN.md "NS")
+    namespace: str = "tb3"  # first chunk(s) of every Zenoh key (README, "Zenoh keys and payloads")
     json: bool = False  # machine-readable status lines on stdout instead of the live line
     log_level: str = "warning"
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
@@ -380,7 +382,7 @@ def parse_pose(value: Any) -> tuple[float, float, float]:
 
 
 def parse_wheel_noise(value: Any) -> tuple[float, float, float, float]:
-    """``"A1,A2,A3,A4"`` or four numbers → the seed's wheel-noise α1..α4."""
+    """``"A1,A2,A3,A4"`` or four numbers → the wheel-noise α1..α4."""
     parts = value.split(",") if isinstance(value, str) else value
     try:
         a1, a2, a3, a4 = (float(p) for p in parts)

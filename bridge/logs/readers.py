@@ -4,7 +4,7 @@ Everything becomes one :class:`RobotLog`: the laser scans in time order, the odo
 arrays, and the laser's mounting pose when the log says it (``/tf_static``). Bags are read
 with the ``rosbags`` package (no ROS installation); topics are found by message type unless
 named. CARMEN logs (``.log``, ``.clf``, optionally gzipped) carry FLASER and ODOM lines
-(estimator.md §5.1); their FLASER lines also give a (corrected) laser pose per scan.
+(docs/estimator-models.md §5.1); their FLASER lines also give a (corrected) laser pose per scan.
 """
 
 from __future__ import annotations
@@ -256,7 +256,8 @@ def _read_carmen(p: Path) -> RobotLog:
                         ranges = np.asarray([float(v) for v in f[2 : 2 + n]], dtype=np.float32)
                         x, y, th = (float(v) for v in f[2 + n : 5 + n])
                         stamp = float(f[8 + n])
-                        # FLASER has no field of view: 180° over n beams, from −90° (estimator.md §5.1)
+                        # FLASER has no field of view: 180° over n beams, from −90°
+                        # (docs/estimator-models.md §5.1)
                         inc = math.pi / n
                         scans.append(
                             LogScan(stamp, ranges, -math.pi / 2, inc, 0.0, float(np.max(ranges)))

@@ -3,8 +3,9 @@
 :class:`Recorder` writes scans (``/scan`` sensor_msgs/LaserScan), odometry (``/odom``
 nav_msgs/Odometry), IMU (``/imu`` sensor_msgs/Imu), poses (``/amcl_pose``
 geometry_msgs/PoseWithCovarianceStamped) and the laser mounting (``/tf_static``) as ROS 2 CDR
-(zenoh-ros2.md §3, the same encoders as the bridge's ROS 2 output) into a rosbag2 directory
-with one MCAP file, so that ``tb3-bridge replay``, ``ros2 bag play`` and Foxglove read it. Each
+(docs/protocols/zenoh-ros2.md §3, the same encoders as the bridge's ROS 2 output) into a
+rosbag2 directory with one MCAP file, so that ``tb3-bridge replay``, ``ros2 bag play`` and
+Foxglove read it. Each
 message is logged at its own stamp (the time the data describes), not at its arrival.
 
 :class:`RawRecorder` records every serial link the bridge opens (drivers.serial_io's open

@@ -1,4 +1,4 @@
-"""JSON payloads of the Zenoh keys (DESIGN.md "Zenoh keys"), sans-I/O.
+"""JSON payloads of the Zenoh keys (README, "Keys"), sans-I/O.
 
 Outbound: ``encode_*`` build the UTF-8 JSON bytes of each key's payload. Non-finite floats are not
 valid JSON, so they go out as ``null`` (documented in README.md, "Zenoh keys and payloads").

@@ -1,4 +1,5 @@
-"""``--ros2 rmw_zenoh``: publish as an rmw_zenoh node would (zenoh-ros2.md §2b).
+"""``--ros2 rmw_zenoh``: publish as an rmw_zenoh node would (docs/protocols/zenoh-ros2.md §2.2;
+a bare §N below is a section of that page).
 
 What a ROS 2 machine running ``rmw_zenoh_cpp`` needs to see our topics:
 
@@ -11,7 +12,7 @@ What a ROS 2 machine running ``rmw_zenoh_cpp`` needs to see our topics:
   the node and one ``MP``/``MS`` token per publisher/subscription (:func:`node_token`,
   :func:`entity_token`), with ``/`` mangled to ``%`` and the QoS chunk of :func:`qos_to_keyexpr`;
 - type hashes: RIHS01 (Jazzy and later, computed by rosbags) or the literal
-  ``TypeHashNotSupported`` for Humble (``--ros2-distro humble``; corroborated, UNCONFIRMED §2b).
+  ``TypeHashNotSupported`` for Humble (``--ros2-distro humble``; corroborated, UNCONFIRMED §2.2).
 
 Topics use the TurtleBot3 names of bridge/net/ros2.py :data:`~bridge.net.ros2.TOPICS` under the ROS
 namespace of ``--ros2-namespace`` (root by default, so ``ros2 topic echo /amcl_pose`` works).
@@ -144,7 +145,7 @@ def entity_token(
 
 def make_gid(token_key: str) -> bytes:
     """A stable 16-byte GID for an entity. rmw_zenoh hashes the token key with XXH3-128; any
-    stable 16 bytes appear acceptable for topics (§2b, UNCONFIRMED), so a BLAKE2b digest of the
+    stable 16 bytes appear acceptable for topics (§2.2, UNCONFIRMED), so a BLAKE2b digest of the
     same key is used (no extra dependency)."""
     return hashlib.blake2b(token_key.encode(), digest_size=_GID_SIZE).digest()
 

@@ -1,17 +1,18 @@
 """ROS 2 messages over Zenoh: CDR encodings (via ``rosbags``) and the zenoh-bridge-ros2dds layout.
 
-Encodings (zenoh-ros2.md §3): each ``encode_*`` returns the CDR bytes a ROS 2 node would put on the
+Encodings (docs/protocols/zenoh-ros2.md §3; a bare §N in this module is a section of that page):
+each ``encode_*`` returns the CDR bytes a ROS 2 node would put on the
 wire, including the 4-byte encapsulation header ``00 01 00 00``. ``rosbags``' typestore does the
 serialization, so the layouts follow the ROS message definitions exactly; the ROS 2 Humble store is
-used (these message types are identical in Jazzy, and so are their RIHS01 hashes, §2b).
+used (these message types are identical in Jazzy, and so are their RIHS01 hashes, §2.2).
 
-Two key layouts carry the same bytes (zenoh-ros2.md §0.4):
+Two key layouts carry the same bytes (§2):
 
 - ``--ros2 bridge`` (this module, :class:`BridgeOutput`): the keys a ``zenoh-bridge-ros2dds`` sees,
-  i.e. the ROS topic name without its leading ``/`` under the namespace (§2a). ``NS/odom``,
-  ``NS/scan``, ``NS/cmd_vel`` and ``NS/initialpose`` already carry the JSON payloads of DESIGN.md,
+  i.e. the ROS topic name without its leading ``/`` under the namespace (§2.1). ``NS/odom``,
+  ``NS/scan``, ``NS/cmd_vel`` and ``NS/initialpose`` already carry the JSON payloads of the README,
   so those four ROS topics get a ``_ros`` suffix (:data:`TOPICS`); the others keep their names.
-- ``--ros2 rmw_zenoh`` (bridge/net/rmw_zenoh.py): rmw_zenoh's own keys, attachment and tokens (§2b).
+- ``--ros2 rmw_zenoh`` (bridge/net/rmw_zenoh.py): rmw_zenoh's keys, attachment and tokens (§2.2).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 
-# TurtleBot3 frame ids (zenoh-ros2.md §4)
+# TurtleBot3 frame ids (§4)
 MAP_FRAME, ODOM_FRAME, BASE_FRAME = "map", "odom", "base_footprint"
 
 _MAX_INBOUND_CDR = 64 * 1024  # an initialpose is ~370 bytes; a twist 52
@@ -105,7 +106,7 @@ def _t(name: str) -> Any:
 
 
 def _serialize(msg: Any, typename: str) -> bytes:
-    # serialize_cdr returns a memoryview, which Zenoh refuses (zenoh-ros2.md §1.2)
+    # serialize_cdr returns a memoryview, which Zenoh refuses (§1.2)
     return bytes(typestore().serialize_cdr(msg, typename))
 
 
@@ -247,7 +248,7 @@ class GridLike(Protocol):
 
 
 def encode_occupancy_grid(grid: GridLike, stamp: float, frame_id: str = MAP_FRAME) -> bytes:
-    """nav_msgs/OccupancyGrid (``/map``): row-major from the bottom row, as map_server (§4)."""
+    """nav_msgs/OccupancyGrid (``/map``): row-major from the bottom row, as map_server (§5)."""
     data = np.ascontiguousarray(grid.data, dtype=np.int8)
     height, width = data.shape
     sec, nanosec = stamp_to_time(stamp)
@@ -320,7 +321,7 @@ def decode_initialpose(data: bytes) -> InitialPoseCommand:
 
 @dataclass(frozen=True, slots=True)
 class Qos:
-    """The ROS QoS that matters here (rmw enum numbers, zenoh-ros2.md §2b)."""
+    """The ROS QoS that matters here (rmw enum numbers, §2.2)."""
 
     reliable: bool = True
     transient_local: bool = False
@@ -402,7 +403,7 @@ class Ros2Output:
         self._pubs[MAP.name].put(encode_occupancy_grid(grid, stamp), stamp)
 
     def close(self) -> None:
-        """Undeclare everything (before the session closes: zenoh-ros2.md §5 lifecycle)."""
+        """Undeclare everything (before the session closes: §1.8)."""
         for sub in self._subs:
             sub.undeclare()
         for pub in self._pubs.values():
@@ -414,7 +415,7 @@ def declare_cdr_publisher(
     session: zenoh.Session, key: str, topic: Ros2Topic, *, express: bool = False
 ) -> Any:
     """A Zenoh publisher for ``topic``'s CDR samples; TRANSIENT_LOCAL topics get an advanced
-    publisher with a cache of ``depth`` (what zenoh-bridge-ros2dds (§2a) and rmw_zenoh's
+    publisher with a cache of ``depth`` (what zenoh-bridge-ros2dds (§2.1) and rmw_zenoh's
     rmw_publisher_data.cpp both do; sample-miss detection with a 500 ms sporadic heartbeat makes
     the cache work without timestamping, §1.6)."""
     enc = zenoh.Encoding.APPLICATION_CDR.with_schema(topic.typename)
@@ -444,7 +445,7 @@ class _ZenohPut:
 
 
 class BridgeOutput(Ros2Output):
-    """``--ros2 bridge``: the keys of zenoh-bridge-ros2dds under ``namespace`` (§2a)."""
+    """``--ros2 bridge``: the keys of zenoh-bridge-ros2dds under ``namespace`` (§2.1)."""
 
     def __init__(self, session: zenoh.Session, namespace: str, deliver: Deliver) -> None:
         self.namespace = namespace

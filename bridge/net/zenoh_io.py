@@ -1,4 +1,4 @@
-"""Zenoh I/O: the one session of the process, the keys and JSON payloads of DESIGN.md.
+"""Zenoh I/O: the one session of the process, the keys and JSON payloads documented in the README.
 
 - :func:`open_session` builds the Zenoh config from :class:`~bridge.config.ZenohSettings` (peer mode
   unless told otherwise; ``--zenoh-config`` passed through, flags on top) and registers the session
@@ -8,8 +8,8 @@
   hand the raw bytes to the asyncio loop (``call_soon_threadsafe``), where they are decoded,
   validated, counted and passed to the service's handlers.
 - ``NS/pose`` is an advanced publisher with a one-sample cache, so late joiners get the last pose
-  (zenoh-ros2.md §1.6): advanced subscribers with ``detect_late_publishers``, or a plain
-  ``get("NS/pose/@adv/**")``.
+  (docs/protocols/zenoh-ros2.md §1.6): advanced subscribers with ``detect_late_publishers``, or a
+  plain ``get("NS/pose/@adv/**")``. A bare §N in this module is a section of that page.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         )
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise ZenohSetupError(f"cannot read Zenoh config {settings.config_file}: {exc}") from exc
-    # insert_json5 takes JSON5 text, not Python values (zenoh-ros2.md §1.1)
+    # insert_json5 takes JSON5 text, not Python values (§1.1)
     if settings.mode is not None:
         cfg.insert_json5("mode", json.dumps(settings.mode))
     if settings.listen:
@@ -116,7 +116,7 @@ def close_session(session: zenoh.Session) -> None:
 
 @dataclass(frozen=True, slots=True)
 class Keys:
-    """The Zenoh keys of DESIGN.md under the namespace ``NS``."""
+    """The Zenoh keys (README, "Keys") under the namespace ``NS``."""
 
     namespace: str = "tb3"
 

@@ -52,7 +52,8 @@ __all__ = [
 ]
 
 DEFAULT_BEAMS = 60  # BeamModel's own default (beams per scan, spread over the valid returns)
-# nav2_amcl's initial pose covariance: 0.25 m², 0.25 m², (π/12)² rad² (zenoh-ros2.md §4)
+# nav2_amcl's initial pose covariance: 0.25 m², 0.25 m², (π/12)² rad²
+# (docs/protocols/zenoh-ros2.md §4)
 DEFAULT_INITIAL_STD = (0.5, 0.5, math.pi / 12)
 # A LUT ray caster is kept to maps whose table fits at 512 θ bins in its 64 MB budget
 # (TurtleBot3-sized maps); on bigger maps (the ACES building: 300k free cells) the table would

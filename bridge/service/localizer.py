@@ -39,7 +39,7 @@ __all__ = [
     "deskew",
 ]
 
-# nav2_amcl's initial pose covariance (0.5 m, 0.5 m, π/12 rad std; zenoh-ros2.md §4)
+# nav2_amcl's initial pose covariance (0.5 m, 0.5 m, π/12 rad std; docs/protocols/zenoh-ros2.md §4)
 INITIAL_POSE_COVARIANCE = np.diag([0.25, 0.25, (math.pi / 12) ** 2])
 # how far past the newest odometry sample a pose may be extrapolated with its (v, w)
 MAX_EXTRAPOLATION_S = 0.25

@@ -1,4 +1,4 @@
-"""``tb3-bridge sim``: the embedded default, one command (issue 5 §3).
+"""``tb3-bridge sim``: the embedded default, one command (docs/bridge.md).
 
 In one process: the emulated OpenCR and lidar on PTYs (firmware_sim.EmulatedRobot, the same
 bytes a real TurtleBot3 sends), the bridge connected to their links through the real serial
