@@ -1,4 +1,4 @@
-"""The bridge service (issue 5 §1): device drivers → MCL → Zenoh, in one asyncio process.
+"""The bridge service (docs/bridge.md): device drivers → MCL → Zenoh, in one asyncio process.
 
 Lifecycle: start (Zenoh I/O, the wheel source and the lidar under supervision, the estimator
 thread) → run → ordered shutdown (motors to cmd_vel 0, lidar 'e', Zenoh undeclared).
@@ -244,7 +244,7 @@ class BridgeService:
     # -- tasks ----------------------------------------------------------------------------------------
 
     def _lidar_limits(self) -> tuple[float, float]:
-        """(range_min, range_max) m of the configured lidar (drivers' RANGE_MIN_M, §4.3, §5.1)."""
+        """(range_min, range_max) m of the configured lidar (docs/protocols/lds.md §3, §5)."""
         if self.config.devices.lidar_model == "lds01":
             return 0.12, LDS01_RANGE_MAX_M
         return 0.16, LDS02_RANGE_MAX_M
@@ -334,7 +334,7 @@ class BridgeService:
             self._publish(result, job.t_last_byte)
 
     async def _fallback_loop(self) -> None:
-        """Odometry-only poses while the lidar is down (issue 5 §1)."""
+        """Odometry-only poses while the lidar is down (docs/bridge.md)."""
         assert self._loop is not None and self._executor is not None
         while True:
             await asyncio.sleep(FALLBACK_PERIOD_S)
