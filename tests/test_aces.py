@@ -1,4 +1,4 @@
-"""Acceptance on the real ACES log (issue 7 §6): map from the SLAM-corrected poses, replay the
+"""Acceptance on the real ACES log (docs/offline.md): map from the SLAM-corrected poses, replay the
 raw bag's odometry + scans with the beam-model MCL from the first corrected pose, and score
 against the Kümmerle et al. 2009 relations.
 

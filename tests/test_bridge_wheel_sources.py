@@ -1,10 +1,10 @@
 """End to end with the other wheel sources: CAN encoders and XL430 motors, and the LDS-01 autostart.
 
-- ``tb3-bridge sim --encoders can`` localizes as well as the OpenCR path (issue 6 §4): both
+- ``tb3-bridge sim --encoders can`` localizes as well as the OpenCR path: both
   runs as subprocesses, the same bound on the summary's RMS error, and the CAN odometry checked
   against the true path over Zenoh so a broken encoder path cannot hide behind the lidar.
 - ``tb3-bridge run --can SPEC`` and ``tb3-bridge run --motors LINK`` against ``python -m
-  firmware_sim`` in another process (issue 5 §3, issue 6 §3): poses at the scan rate, the wheel
+  firmware_sim`` in another process: poses at the scan rate, the wheel
   source connected in ``NS/status``, and ``NS/cmd_vel`` moving the emulated robot
   (``NS/sim/ground_truth``).
 - ``python -m firmware_sim --lidar-autostart``: the LDS-01 streams from power-up (units built
@@ -203,7 +203,7 @@ def _check_poses_and_driving(client: Listener, bridge: Proc) -> None:
         client.put("cmd_vel", {"linear": 0.1, "angular": 0.2})
         time.sleep(0.1)
     client.put("cmd_vel", {"linear": 0.0, "angular": 0.0})
-    time.sleep(1.5)  # stops within 0.6 s (issue 5 §5); then the last poses settle
+    time.sleep(1.5)  # stops within 0.6 s (the 0.5 s deadman); then the last poses settle
     after = client.last("sim/ground_truth")
     moved = math.hypot(after["x"] - before["x"], after["y"] - before["y"])
     turned = abs(math.remainder(after["yaw"] - before["yaw"], 2 * math.pi))
@@ -288,7 +288,7 @@ def test_lidar_autostart_streams_from_power_up(tmp_path: Path, autostart: bool) 
                 codec.feed(port.read(4096))
                 packets.extend(codec)
         if autostart:
-            # 0xFA packets with good checksums, every index of a revolution (protocols.md §4.2)
+            # good 0xFA packets, every index of a revolution (docs/protocols/lds.md §2)
             assert len(packets) >= 2 * PACKETS_PER_REVOLUTION, codec.counters
             assert {p.index for p in packets} == set(range(PACKETS_PER_REVOLUTION))
             assert codec.counters.dropped_packets == 0

@@ -1,4 +1,4 @@
-"""Acceptance (issue 6 §4): ``python -m firmware_sim --can socketcand:…`` in one process, the
+"""Acceptance: ``python -m firmware_sim --can socketcand:…`` in one process, the
 CAN driver through python-can's socketcand interface in this one.
 """
 

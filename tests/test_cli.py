@@ -1,4 +1,4 @@
-"""bridge.cli: every DESIGN.md flag is there and documented, flags land in the typed config."""
+"""bridge.cli: every documented flag is there with help, flags land in the typed config."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from bridge.config import BridgeConfig
 pytestmark = pytest.mark.timeout(60)
 ROOT = Path(__file__).resolve().parents[1]
 
-# DESIGN.md "Command line (contract)"
+# the command-line contract (README "What is in the box", docs/bridge.md)
 ZENOH_ROS2 = ["--zenoh-listen", "--zenoh-connect", "--zenoh-config", "--ros2"]
 SIM_FLAGS = [
     "--duration",

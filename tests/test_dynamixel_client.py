@@ -71,7 +71,8 @@ class MiniServo:
             return []
         if p.id != BROADCAST_ID:
             return []
-        if p.instruction == Instruction.PING:  # every device answers, in ID order (spec §1.7)
+        # every device answers, in ID order (docs/protocols/dynamixel.md §7)
+        if p.instruction == Instruction.PING:
             return [
                 self._status(id, bytes((MODEL & 0xFF, MODEL >> 8, FIRMWARE))) for id in self.tables
             ]
@@ -143,7 +144,7 @@ async def wait_until(condition: Callable[[], bool], timeout: float = 5.0) -> Non
 
 
 def test_timeout_is_the_sdk_formula() -> None:
-    # spec §1.10: a 172-byte read at 1 Mbps ~35.8 ms, a write ~34.1 ms.
+    # docs/protocols/dynamixel.md §10: a 172-byte read at 1 Mbps ~35.8 ms, a write ~34.1 ms.
     assert packet_timeout_s(172 + 11, 1_000_000) == pytest.approx(0.03583)
     assert packet_timeout_s(11, 1_000_000) == pytest.approx(0.03411)
     assert packet_timeout_s(11, 57_600) == pytest.approx((11 * 10_000 / 57_600 + 34) / 1000)

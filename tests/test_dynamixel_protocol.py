@@ -80,7 +80,7 @@ def test_there_are_27_vectors_all_covered() -> None:
 
 
 def test_crc16_check_value_and_running_form() -> None:
-    assert dxl.crc16(b"123456789") == 0xFEE8  # spec §1.2
+    assert dxl.crc16(b"123456789") == 0xFEE8  # docs/protocols/dynamixel.md §2
     assert dxl.crc16(b"56789", dxl.crc16(b"1234")) == 0xFEE8
 
 
@@ -117,7 +117,7 @@ def test_vector_decodes_byte_by_byte_and_in_junk(vector: dict) -> None:
 
 
 def test_newer_emanual_vectors() -> None:
-    # Fast Sync Read and Control Table Backup (newer EM-P2, spec §1.3 / §1.9).
+    # Fast Sync Read and Control Table Backup (newer e-Manual, docs/protocols/dynamixel.md §3 / §9).
     assert dxl.fast_sync_read(132, 4, [3, 7, 4]) == h(
         "FF FF FD 00 FE 0A 00 8A 84 00 04 00 03 07 04 20 F2"
     )
@@ -144,14 +144,14 @@ def test_fast_sync_read_bad_inner_crc_is_protocol_error() -> None:
 
 
 def test_computed_stuffing_example() -> None:
-    # spec §1.4: data FF FF FD 00 written to ID 1, address 116.
+    # docs/protocols/dynamixel.md §4: data FF FF FD 00 written to ID 1, address 116.
     wire = dxl.write(1, 116, h("FF FF FD 00"))
     assert wire == h("FF FF FD 00 01 0A 00 03 74 00 FF FF FD FD 00 21 E7")
     assert dxl.decode_packet(wire).params == h("74 00 FF FF FD 00")
 
 
 def test_opencr_identity_replies() -> None:
-    # Computed in spec §2.2.
+    # Computed in docs/protocols/opencr.md §2.
     assert dxl.ping(200) == h("FF FF FD 00 C8 03 00 01 3B FA")
     assert dxl.encode_status(200, 0, h("00 50 05")) == h(
         "FF FF FD 00 C8 07 00 55 00 00 50 05 4C B7"
@@ -185,7 +185,7 @@ def test_stuffing_round_trip_inside_parameters(data: bytes) -> None:
 
 
 def test_stuffing_pattern_may_start_at_the_err_byte() -> None:
-    # D2A looks back across INST/ERR (spec §1.4): ERR FF followed by FF FD data.
+    # D2A looks back across INST/ERR (docs/protocols/dynamixel.md §4): ERR FF, then FF FD data.
     wire = dxl.encode_status(3, 0xFF, h("FF FD 01"))
     assert h("FF FF FD FD 01") in wire
     packet = dxl.decode_packet(wire)
@@ -193,7 +193,7 @@ def test_stuffing_pattern_may_start_at_the_err_byte() -> None:
 
 
 def test_unstuffed_parameters_are_accepted() -> None:
-    # The Python SDK sends FF FF FD unstuffed with LEN/CRC over the unstuffed bytes (spec §1.4).
+    # The Python SDK sends FF FF FD unstuffed with LEN/CRC over the unstuffed bytes (§4 there).
     params = h("74 00 FF FF FD 00")
     wire = dxl.encode_packet(1, Instruction.WRITE, params, stuff=False)
     assert wire == h("FF FF FD 00 01 09 00 03") + params + wire[-2:]
@@ -278,14 +278,14 @@ def test_pending_queue_is_bounded() -> None:
 
 
 def test_opencr_sized_read_reply_decodes() -> None:
-    # The 20 Hz OpenCR read of addresses 10..181 (spec §2.4): 172 data bytes, 183 on the wire.
+    # The 20 Hz read of 10..181 (docs/protocols/opencr.md §4): 172 data bytes, 183 on the wire.
     data = bytes(range(172))
     wire = dxl.encode_status(200, 0, data)
     assert len(wire) == 183
     assert dxl.decode_packet(wire).data == data
 
 
-# -- status errors (spec §1.6) -----------------------------------------------------------------------
+# -- status errors (docs/protocols/dynamixel.md §6) --------------------------------------------------
 @pytest.mark.parametrize("code", range(1, 8))
 def test_status_error_byte_is_typed(code: int) -> None:
     packet = dxl.decode_packet(dxl.encode_status(5, 0x80 | code))
@@ -372,7 +372,7 @@ def test_round_trip_encode_decode(id: int, instruction: int, params: bytes) -> N
         params = b"\x00"
     wire = dxl.encode_packet(id, instruction, params)
     if instruction == Instruction.STATUS and id == dxl.BROADCAST_ID:
-        # a status from 0xFE is a Fast Sync Read reply, which is never stuffed (spec §1.4)
+        # a status from 0xFE is a Fast Sync Read reply, which is never stuffed (dynamixel.md §4)
         wire = dxl.encode_packet(id, instruction, params, stuff=False)
     assert dxl.decode_packet(wire) == Packet(id, instruction, params)
 

@@ -1,4 +1,4 @@
-"""The seed's figures: the statistics behind each one, and the script writing the PNGs."""
+"""The lecture's figures: the statistics behind each one, and the script writing the PNGs."""
 
 from __future__ import annotations
 

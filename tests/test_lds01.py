@@ -1,4 +1,4 @@
-"""LDS-01 codec, assembler and driver (protocols.md §4): bytes whole, split, in junk, fuzzed;
+"""LDS-01 codec, assembler and driver (docs/protocols/lds.md): bytes whole, split, in junk, fuzzed;
 revolutions with lost packets; the driver on a real PTY through junk, stalls and port loss."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""LDS-02 (LD08) codec, angles, transform, assembler and driver (protocols.md §5)."""
+"""LDS-02 (LD08) codec, angles, transform, assembler and driver (docs/protocols/lds.md §5–§8)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Lidar emulators → PTY → drivers: exact ranges at the right angles (noise off), the real
-pace, per-reading timing while moving, the seed's error mixture, and robustness."""
+pace, per-reading timing while moving, the beam model's error mixture, and robustness."""
 
 from __future__ import annotations
 

@@ -37,7 +37,8 @@ def test_builtin_maps_load_with_their_header(name: str) -> None:
 
 
 def test_turtlebot3_world_pixel_statistics_match_the_spec() -> None:
-    # spec §5.2: values {0: 795, 205: 138 722, 254: 7939}; known area x∈[−2.95, 2.70], y∈[−2.60, 2.60]
+    # docs/estimator-models.md §5.2: values {0: 795, 205: 138 722, 254: 7939};
+    # known area x∈[−2.95, 2.70], y∈[−2.60, 2.60]
     grid = load_map(builtin_map_path())
     assert int(grid.occupied_mask.sum()) == 795
     assert int(grid.free_mask.sum()) == 7939
@@ -88,7 +89,8 @@ def _write_yaml(path: Path, image: str, extra: str = "") -> Path:
     return path
 
 
-# Expected cells, image orientation (top row first), derived by hand from zenoh-ros2.md §4.
+# Expected cells, image orientation (top row first), derived by hand from
+# docs/protocols/zenoh-ros2.md §5.
 EXPECTED = {
     # occ = 1 − v/255: 0→1.0 occ; 205→0.19608 (> 0.196) unknown; 254→0.0039 free;
     # 100→0.608 unknown; 128→0.498 unknown; 255→0 free

@@ -65,7 +65,7 @@ def test_low_variance_resampler_matches_table_4_4_and_is_systematic() -> None:
 
 # -- KLD ---------------------------------------------------------------------------------------
 def test_kld_bound_matches_the_spec_values() -> None:
-    # spec §1.10 (ε = 0.05): z = 0.99 (AMCL's pf_z) and z = 2.326 (δ = 0.01)
+    # docs/estimator-models.md §1.10 (ε = 0.05): z = 0.99 (AMCL's pf_z) and z = 2.326 (δ = 0.01)
     assert [int(kld_sample_bound(k, 0.05, 0.99)) for k in (10, 50, 100, 500, 1000)] == [
         131,
         588,
@@ -414,7 +414,7 @@ def test_subsample_beams_prefers_valid_returns() -> None:
     assert subsample_beams(r, 0).size == 300  # all but NaN
 
 
-# -- the seed's landmark MCL -----------------------------------------------------------------------
+# -- the lecture's landmark MCL --------------------------------------------------------------------
 SIX_LANDMARKS = FeatureMap.from_landmarks(
     [(-2, 2, 1), (0, 3, 2), (2, 2, 3), (-2, -2, 4), (0, -3, 5), (2, -2, 6)]
 )

@@ -1,4 +1,4 @@
-"""MCL acceptance on the TurtleBot3 World (issue 4 §6): tracking, global localisation, kidnapping.
+"""MCL acceptance on the TurtleBot3 World: tracking, global localisation, kidnapping.
 
 The truth comes from firmware_sim: a SimRobot (noisy wheels) driven around the world's default
 patrol, scans ray-cast on the exact world geometry from the laser's pose (LDS-01: 360 beams,

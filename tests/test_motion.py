@@ -279,8 +279,8 @@ def test_velocity_density_recovers_right_turns_with_positive_speed() -> None:
     assert log_motion_model_velocity(end[0], (-1.0, -1.0), np.zeros(3), 1.0, alphas) < -5
 
 
-# -- the seed's differential drive -----------------------------------------------------------
-R, L = 0.05, 0.3  # the seed's example robot
+# -- the lecture's differential drive --------------------------------------------------------
+R, L = 0.05, 0.3  # the lecture's example robot (docs/estimator-models.md §6.1)
 
 
 def test_diff_drive_hand_values_and_physical_sign() -> None:

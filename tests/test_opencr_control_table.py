@@ -1,4 +1,5 @@
-"""The OpenCR and XL430/XM430 control tables as typed data (protocols.md §2.3, §3)."""
+"""The OpenCR and XL430/XM430 control tables as typed data (docs/protocols/opencr.md §3,
+docs/protocols/xl430.md §5)."""
 
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from drivers.xl430.control_table import (
     raw_to_rad_s,
 )
 
-# protocols.md §2.3, address -> (size, type) for every registered item.
+# docs/protocols/opencr.md §3, address -> (size, type) for every registered item.
 SPEC_OPENCR = {
     0: (2, "u16"), 2: (4, "u32"), 6: (1, "u8"), 7: (1, "u8"), 9: (1, "u8"), 10: (4, "u32"),
     14: (1, "bool"), 15: (1, "bool"), 16: (1, "bool"), 18: (1, "i8"), 19: (1, "u8"),
@@ -181,7 +182,7 @@ def test_decode_block_never_fails_on_any_bytes(start: int, data: bytes) -> None:
             pytest.fail("integer item decoded to float")
 
 
-# ---- XL430 / XM430 (protocols.md §3) ------------------------------------------------------
+# ---- XL430 / XM430 (docs/protocols/xl430.md §5) -----------------------------------------
 
 
 def test_motor_tables_key_addresses() -> None:

@@ -3,7 +3,7 @@
 Two far ends: ``FakeOpenCR`` below (a minimal board of this test file: control-table memory,
 Ping/Read/Write, a SimRobot moved by cmd_vel, fault hooks on its replies, so each driver
 behaviour can be provoked exactly), and the project's byte-level emulator
-(firmware_sim.emulator) for the acceptance runs at the end (issue 2 §6).
+(firmware_sim.emulator) for the acceptance runs at the end.
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ async def board(tmp_path: Path) -> AsyncIterator[FakeOpenCR]:
 
 
 def test_cmd_vel_payload_matches_the_spec_packet() -> None:
-    # protocols.md §2.4 step 6: 0.10 m/s and 0.50 rad/s
+    # docs/protocols/opencr.md §4 step 6: 0.10 m/s and 0.50 rad/s
     wire = dxl.write(200, 150, encode_cmd_vel(0.10, 0.50))
     assert wire == bytes.fromhex(
         "FF FF FD 00 C8 1D 00 03 96 00 0A 00 00 00 00 00 00 00 00 00 00 00 00 00"

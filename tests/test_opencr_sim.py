@@ -1,5 +1,5 @@
-"""The OpenCR emulator, sans-I/O on a fake clock: the slave rules of protocols.md §2.2, the
-firmware's callbacks (§2.5), the heartbeat watchdog (§2.6) and the 20 ms wheel loop.
+"""The OpenCR emulator, sans-I/O on a fake clock: the slave rules of docs/protocols/opencr.md
+§2, the firmware's callbacks (§5), the heartbeat watchdog (§6) and the 20 ms wheel loop.
 
 Every request is built and every reply decoded with the project's codec, so these are the
 bytes a client would see on the wire.

@@ -1,4 +1,4 @@
-"""bridge.net.payloads: the JSON payloads of DESIGN.md and validation of untrusted inbound commands."""
+"""bridge.net.payloads: the README's JSON payloads and validation of untrusted inbound commands."""
 
 from __future__ import annotations
 

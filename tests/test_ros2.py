@@ -1,4 +1,6 @@
-"""bridge.net.ros2 / bridge.net.rmw_zenoh: CDR layouts (zenoh-ros2.md §3), key and token formats (§2)."""
+"""bridge.net.ros2 / bridge.net.rmw_zenoh: CDR layouts, key and token formats.
+
+The layouts and formats: docs/protocols/zenoh-ros2.md §3 and §2."""
 
 from __future__ import annotations
 
@@ -250,7 +252,7 @@ def test_arbitrary_bytes_never_escape_as_other_errors(data: bytes) -> None:
 
 # --- type hashes and rmw_zenoh formats ----------------------------------------------------------
 
-HASHES = {  # zenoh-ros2.md §2b table
+HASHES = {  # docs/protocols/zenoh-ros2.md §2.2
     "geometry_msgs/msg/PoseWithCovarianceStamped": "RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e",
     "nav_msgs/msg/Odometry": "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
     "sensor_msgs/msg/LaserScan": "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828",

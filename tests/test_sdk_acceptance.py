@@ -1,4 +1,4 @@
-"""Acceptance (issue 2 §6): the official ROBOTIS DYNAMIXEL SDK against the emulator's PTYs.
+"""Acceptance: the official ROBOTIS DYNAMIXEL SDK against the emulator's PTYs.
 
 The SDK runs in a worker thread (asyncio.to_thread), exactly as it would run against
 /dev/ttyACM0, while the emulator serves its PTYs on the event loop. Times are taken from
@@ -25,7 +25,7 @@ from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 pytestmark = pytest.mark.timeout(60)
 
 ATTEMPTS = 5  # per request, see Sdk.read
-EXPECTED_TICKS_PER_S = 0.10 / (2 * np.pi * 0.033) * 4096  # ≈ 1976 (issue 2 §6)
+EXPECTED_TICKS_PER_S = 0.10 / (2 * np.pi * 0.033) * 4096  # ≈ 1976 ticks/s at 0.10 m/s
 
 
 class Sdk:

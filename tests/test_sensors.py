@@ -312,7 +312,7 @@ def test_landmark_model_hand_derived() -> None:
         (1.0, -math.pi + 1e-9, 2.0), 1, (0.0, 0.0, 0.0), fm, sig
     )
     assert float(qa) == pytest.approx(peak, rel=1e-6) and float(qb) == pytest.approx(peak, rel=1e-6)
-    # c = N (the seed's N + 1): no landmark, a factor of 1
+    # c = N (the book's N + 1): no landmark, a factor of 1
     assert (
         float(landmark_model_known_correspondence((1.0, 0.0, 0.0), 2, (0.0, 0.0, 0.0), fm, sig))
         == 1.0

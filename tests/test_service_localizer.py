@@ -21,7 +21,7 @@ from estimator.mcl import MCLConfig
 from estimator.raycast import make_ray_caster
 
 pytestmark = pytest.mark.timeout(60)
-LASER = (-0.032, 0.0, 0.0)  # burger base_scan (estimator.md §2.5)
+LASER = (-0.032, 0.0, 0.0)  # burger base_scan (docs/estimator-models.md §2.5)
 
 
 def _history(samples: list[tuple[float, float, float, float, float, float]]) -> OdometryHistory:

@@ -1,4 +1,4 @@
-"""The simulated body: exact arcs with noise off, the seed's noise statistics with it on."""
+"""The simulated body: exact arcs with noise off, the lecture's noise statistics with it on."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""XL430Drive: the wheel motors directly (IDs 1 and 2 through a U2D2, protocols.md §3).
+"""XL430Drive: the wheel motors directly (IDs 1 and 2 through a U2D2, docs/protocols/xl430.md).
 
 Against the project's emulated motors on a real PTY (firmware_sim MotorBusSim, the same
 two motors the emulated OpenCR drives), through the project's DynamixelClient; identity

@@ -221,7 +221,7 @@ async def test_late_joiner_gets_the_last_pose() -> None:
         try:
             await wait_for(lambda: bool(got.samples), what="the cached pose")
             await asyncio.sleep(0.3)  # nothing else should trickle in
-            # a plain client can also pull the cache (zenoh-ros2.md §1.6)
+            # a plain client can also pull the cache (docs/protocols/zenoh-ros2.md §1.6)
             replies = list(
                 b.get("tb3/pose/@adv/**", accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=3.0)
             )
