@@ -23,8 +23,8 @@ from pathlib import Path
 
 from _machine import machine_line
 
+from drivers.health import percentiles
 from drivers.opencr import OpenCRDriver
-from drivers.opencr.link import latency_summary_ms
 
 
 async def wait_for_path(path: Path, timeout: float = 10.0) -> None:
@@ -83,8 +83,8 @@ async def measure(cycles: int, period: float, in_process: bool) -> None:
             finally:
                 await driver.stop()
                 await task
-    lat = latency_summary_ms(list(driver.read_latencies_s)[:cycles])
-    print(f"read 10..181 round trip over {cycles} cycles: median {lat['median']:.2f} ms, "
+    lat = percentiles(list(driver.read_latencies_s)[:cycles], scale=1000)
+    print(f"read 10..181 round trip over {cycles} cycles: median {lat['p50']:.2f} ms, "
           f"p95 {lat['p95']:.2f} ms, p99 {lat['p99']:.2f} ms")  # fmt: skip
     print(f"sample rate {rate:.1f} Hz (period {period * 1000:.0f} ms); heartbeats "
           f"{status['heartbeats']}, cmd_vel writes {status['cmd_vel_writes']}")  # fmt: skip

@@ -1,8 +1,10 @@
 """The velocity command every wheel driver shares: clamp to the model's limits, deadman.
 
-DESIGN.md (``NS/cmd_vel``): a command is clamped to the model's limits and falls back to
-zero 0.5 s after the last new one, so a bridge that loses its command source stops the
-robot. The OpenCR path, the direct XL430 path and the CAN path all use this one object.
+``NS/cmd_vel`` (docs/wheel_sources.md): a command is clamped to the model's limits and
+falls back to zero 0.5 s after the last new one, so a bridge that loses its command source
+stops the robot. The OpenCR path, the direct XL430 path and the CAN path all use this one
+object. The limits may change after a command was set (a wheel source learns the robot's
+model when it connects), so the clamp applies when the command is read.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from collections.abc import Callable
 
 __all__ = ["DEADMAN_TIMEOUT_S", "VelocityCommand"]
 
-DEADMAN_TIMEOUT_S = 0.5  # DESIGN.md cmd_vel: zero after 0.5 s without a new command
+DEADMAN_TIMEOUT_S = 0.5  # cmd_vel: zero after 0.5 s without a new command
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -23,9 +25,9 @@ def _clamp(value: float, limit: float) -> float:
 class VelocityCommand:
     """The body velocity (v m/s, w rad/s) to drive at now.
 
-    ``set(v, w)`` stores a new command, clamped symmetrically to ``max_linear`` /
-    ``max_angular``; ``current()`` returns it until ``timeout_s`` has passed without a
-    new ``set()``, then (0, 0). ``generation`` counts ``set()`` calls so a driver can
+    ``set(v, w)`` stores a new command; ``current()`` returns it clamped symmetrically to
+    ``max_linear`` / ``max_angular`` (as they are now) until ``timeout_s`` has passed
+    without a new ``set()``, then (0, 0). ``generation`` counts ``set()`` calls so a driver can
     tell a fresh command from the one it already sent.
     """
 
@@ -55,16 +57,20 @@ class VelocityCommand:
         """Store a command; returns it clamped. ValueError for NaN or infinite input."""
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command must be finite, got v={v!r}, w={w!r}")
-        self._command = (_clamp(float(v), self.max_linear), _clamp(float(w), self.max_angular))
+        self._command = (float(v), float(w))
         self._set_at = self._clock()
         self.generation += 1
-        return self._command
+        return self._clamped()
 
     def current(self) -> tuple[float, float]:
         """The command in force: the last one set, or (0, 0) once it is older than timeout_s."""
         if self.expired:
             return (0.0, 0.0)
-        return self._command
+        return self._clamped()
+
+    def _clamped(self) -> tuple[float, float]:
+        v, w = self._command
+        return (_clamp(v, self.max_linear), _clamp(w, self.max_angular))
 
     @property
     def expired(self) -> bool:

@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 
-from drivers.can.bus import BusReader, BusSpec, open_bus, parse_bus_spec
+from drivers.can.bus import BusSpec, open_bus, parse_bus_spec
 from drivers.can.profile import CanCodec, CanProfile, CanProtocolError
 from drivers.opencr.control_table import VELOCITY_UNIT_RAD_S
 from drivers.tb3_models import TB3Model, model_by_name
@@ -74,22 +74,24 @@ class _PythonCanTransport:
     def __init__(self, spec: BusSpec) -> None:
         self.spec = spec
         self.bus: can.BusABC | None = None
-        self._reader: BusReader | None = None
+        self._notifier: can.Notifier | None = None
         self.errors = 0
 
     async def start(self, on_frame: Callable[[int, bytes, bool], None]) -> None:
         self.bus = open_bus(self.spec)
+        transport = self
+
+        class Receiver(can.Listener):
+            def on_message_received(self, msg: can.Message) -> None:
+                if not (msg.is_error_frame or msg.is_remote_frame):
+                    on_frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+
+            def on_error(self, exc: Exception) -> None:
+                transport.errors += 1
+
+        # python-can's Notifier reads the bus (a thread, or the loop for an fd) into the loop
         loop = asyncio.get_running_loop()
-
-        def on_message(msg: can.Message) -> None:
-            if not (msg.is_error_frame or msg.is_remote_frame):
-                on_frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
-
-        self._reader = BusReader(self.bus, loop, on_message, self._on_error, name="tb3-can-sim-rx")
-        self._reader.start()
-
-    def _on_error(self, exc: Exception) -> None:
-        self.errors += 1
+        self._notifier = can.Notifier(self.bus, [Receiver()], timeout=0.05, loop=loop)
 
     def send(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> None:
         if self.bus is None:
@@ -105,9 +107,9 @@ class _PythonCanTransport:
             self.errors += 1
 
     async def close(self) -> None:
-        if self._reader is not None:
-            self._reader.stop()
-            self._reader = None
+        if self._notifier is not None:
+            self._notifier.stop(timeout=0.1)
+            self._notifier = None
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None

@@ -84,7 +84,7 @@ async def test_commands_move_the_emulated_robot_and_odometry_matches_its_true_po
         task = asyncio.create_task(driver.run())
         try:
             await until(
-                lambda: driver.connected and driver.ground_truth is not None, what="encoders up"
+                lambda: driver.ready and driver.ground_truth is not None, what="encoders up"
             )
             for v, w, seconds in (
                 (0.15, 0.0, 1.0),
@@ -94,7 +94,7 @@ async def test_commands_move_the_emulated_robot_and_odometry_matches_its_true_po
             ):
                 await drive(driver, v, w, seconds)
             await stop_and_settle(driver)
-            truth, odom = driver.ground_truth, driver.latest_odometry
+            truth, odom = driver.ground_truth, (driver.latest.odometry if driver.latest else None)
             assert truth is not None and odom is not None
             assert math.hypot(truth.x - START[0], truth.y - START[1]) > 0.3  # it really moved
             # odometry starts at (0, 0, 0) in the odom frame: map it through the start pose
@@ -110,7 +110,7 @@ async def test_commands_move_the_emulated_robot_and_odometry_matches_its_true_po
             proc.send_signal(signal.SIGTERM)
             assert await asyncio.wait_for(proc.wait(), 15) == 0
             await until(
-                lambda: not driver.connected and driver.counters.bus_errors >= 1, what="bus lost"
+                lambda: not driver.connected and driver.counters.losses >= 1, what="bus lost"
             )
         finally:
             await driver.stop()
@@ -125,21 +125,21 @@ async def test_emulator_restart_on_the_same_port_is_survived_without_an_odometry
         driver = CanWheelDriver(spec)
         task = asyncio.create_task(driver.run())
         try:
-            await until(lambda: driver.connected, what="encoders up")
+            await until(lambda: driver.ready, what="encoders up")
             await drive(driver, 0.15, 0.5, 1.0)
             await stop_and_settle(driver)
-            before = driver.latest_odometry
+            before = (driver.latest.odometry if driver.latest else None)
             proc.send_signal(signal.SIGTERM)
             await asyncio.wait_for(proc.wait(), 15)
-            await until(lambda: not driver.connected, what="encoders down")
+            await until(lambda: not driver.ready, what="encoders down")
             async with emulator(port):  # the same server address, a freshly booted robot
-                await until(lambda: driver.connected, timeout=20, what="reconnected")
+                await until(lambda: driver.ready, timeout=20, what="reconnected")
                 n = driver.counters.samples
                 await until(lambda: driver.counters.samples > n + 5, what="samples")
-                after = driver.latest_odometry
+                after = (driver.latest.odometry if driver.latest else None)
                 assert before is not None and after is not None
                 # new motors, new tick offsets: re-based, not integrated as a huge move
-                assert driver.counters.tick_rebases == 1
+                assert driver.assembler.counters.tick_rebases == 1
                 assert math.hypot(after.x - before.x, after.y - before.y) < 0.01
                 assert driver.status()["reconnects"] >= 1
         finally:

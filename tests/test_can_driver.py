@@ -90,15 +90,16 @@ def assert_odometry_matches(odom: OdometrySample | None, robot: SimRobot, start=
 @pytest.mark.timeout(30)
 async def test_velocity_commands_move_the_robot_and_odometry_follows() -> None:
     async with rig() as (robot, sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.15, 0.6, 1.5)
         await drive(driver, 0.1, -1.0, 1.0)
         await settle(driver, robot)
         moved = math.hypot(robot.pose[0] - START[0], robot.pose[1] - START[1])
         assert moved > 0.25
-        assert_odometry_matches(driver.latest_odometry, robot)
+        assert_odometry_matches((driver.latest.odometry if driver.latest else None), robot)
         status = driver.status()
-        assert status["connected"] and status["state"] == "running" and status["reconnects"] == 0
+        assert status["ready"] and status["state"] == "connected" and status["reconnects"] == 0
+        assert not status["stalled"] and status["counters"]["stalls"] == 0
         assert status["rate_hz"] > 30  # 50 Hz nominal, on a loaded machine
         assert status["counters"]["crc_errors"] == status["counters"]["counter_jumps"] == 0
         assert status["robot"]["torque_enabled"] and not status["robot"]["heartbeat_timeout"]
@@ -113,7 +114,7 @@ async def test_velocity_commands_move_the_robot_and_odometry_follows() -> None:
 @pytest.mark.timeout(30)
 async def test_commands_are_clamped_and_stop_after_the_deadman() -> None:
     async with rig() as (robot, _sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         driver.set_velocity(5.0, 10.0)
         assert driver.status()["command"] == (BURGER.max_linear_m_s, BURGER.max_angular_rad_s)
         with pytest.raises(ValueError):
@@ -186,7 +187,7 @@ async def test_emulator_heartbeat_watchdog_and_bad_host_frames() -> None:
 async def test_dropped_corrupt_repeated_and_short_frames_are_counted_and_dropped() -> None:
     faults = CanFaults(drop_every=7, corrupt_every=11, repeat_every=13, bad_dlc_every=17)
     async with rig(faults=faults) as (robot, _sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.12, 0.8, 2.0)
         await settle(driver, robot)
         c = driver.status()["counters"]
@@ -198,32 +199,36 @@ async def test_dropped_corrupt_repeated_and_short_frames_are_counted_and_dropped
         )
         assert c["samples"] > 40  # about half the pairs survive this much damage
         # ticks are absolute: a lost frame costs time resolution, not distance
-        assert_odometry_matches(driver.latest_odometry, robot)
+        assert_odometry_matches((driver.latest.odometry if driver.latest else None), robot)
 
 
 @pytest.mark.timeout(30)
 async def test_a_stalled_bus_is_reported_and_recovers() -> None:
     async with rig() as (robot, sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         sim.silent = True
-        await until(lambda: not driver.status()["encoders_up"], timeout=3, what="encoders down")
+        silent_at = time.monotonic()
+        await until(lambda: driver.status()["stalled"], timeout=3, what="stalled")
         status = driver.status()
-        assert status["state"] == "stale" and not status["connected"]
-        assert "no encoder frames" in status["last_error"] and status["counters"]["timeouts"] >= 1
+        # stalled 0.5 s after the last pair (drivers/health.py; it came up to a 20 ms period
+        # before the silence began), shown within 1 s, with rate 0
+        assert 0.45 <= time.monotonic() - silent_at < 1.0, time.monotonic() - silent_at
+        assert status["connected"] and not status["ready"] and status["rate_hz"] == 0
+        assert "stalled" in status["last_error"] and status["counters"]["stalls"] == 1
         sim.silent = False
-        await until(lambda: driver.connected, what="encoders back")
-        # (≥: a loaded machine may starve the reader past 100 ms once more)
-        assert driver.counters.recoveries >= 1 and driver.counters.tick_rebases == 0
+        await until(lambda: driver.ready, what="encoders back")
+        assert driver.counters.recoveries == 1 and driver.assembler.counters.tick_rebases == 0
+        assert driver.counters.connects == 1  # 1 s of silence: no reconnection
         await drive(driver, 0.1, 0.0, 0.5)
         await settle(driver, robot)
-        assert_odometry_matches(driver.latest_odometry, robot)
+        assert_odometry_matches((driver.latest.odometry if driver.latest else None), robot)
 
 
 @pytest.mark.timeout(30)
 async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
     spec = virtual_spec()
     async with rig(spec) as (robot, _sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         other = can.Bus(interface="virtual", channel=spec.split(":", 1)[1])
         try:
             before = driver.counters.samples
@@ -242,7 +247,7 @@ async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
             c = driver.status()["counters"]
             assert c["dlc_errors"] >= 1 and c["crc_errors"] >= 1 and c["unknown_ids"] >= 2
             await until(lambda: driver.counters.samples > before + 10, what="samples to go on")
-            assert driver.counters.connects == 1 and driver.connected
+            assert driver.counters.connects == 1 and driver.ready
         finally:
             other.shutdown()
 
@@ -251,14 +256,14 @@ async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
 async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
     spec = virtual_spec()
     async with rig(spec) as (_robot, _sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         other = can.Bus(interface="virtual", channel=spec.split(":", 1)[1])
         try:
             other.send(
                 can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8))
             )
-            await until(lambda: driver.counters.connects == 2 and driver.connected, what="reopened")
-            assert driver.counters.bus_off == 1 and driver.counters.bus_errors == 1
+            await until(lambda: driver.counters.connects == 2 and driver.ready, what="reopened")
+            assert driver.counters.bus_off == 1 and driver.counters.losses == 1
         finally:
             other.shutdown()
 
@@ -270,7 +275,7 @@ async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
         assert driver._bus is not None
         driver._bus.send = broken_send  # type: ignore[method-assign]
         await until(
-            lambda: driver.counters.connects == 3 and driver.connected, what="reopened again"
+            lambda: driver.counters.connects == 3 and driver.ready, what="reopened again"
         )
         assert driver.counters.send_errors >= 5
 
@@ -278,22 +283,22 @@ async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
 @pytest.mark.timeout(40)
 async def test_socketcand_server_going_away_and_coming_back() -> None:
     async with rig("socketcand:127.0.0.1:0") as (robot, sim, driver):
-        await until(lambda: driver.connected, what="encoders up")
+        await until(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.12, 0.5, 1.0)
         await settle(driver, robot)
         sim.unplug()  # the server closes every connection and stops listening
         await until(lambda: not driver.status()["bus_open"], timeout=5, what="the bus to drop")
         await asyncio.sleep(0.5)
         status = driver.status()
-        assert status["state"] in ("backoff", "connecting") and not status["connected"]
-        assert status["counters"]["bus_errors"] >= 1
+        assert status["state"] in ("disconnected", "connecting") and not status["connected"]
+        assert status["counters"]["losses"] + status["counters"]["silences"] >= 1
         sim.plug()
-        await until(lambda: driver.connected, timeout=10, what="reconnection")
+        await until(lambda: driver.ready, timeout=10, what="reconnection")
         assert driver.counters.connects >= 2 and driver.status()["reconnects"] >= 1
         await drive(driver, 0.12, -0.5, 1.0)
         await settle(driver, robot)
-        assert driver.counters.tick_rebases == 0
-        assert_odometry_matches(driver.latest_odometry, robot)
+        assert driver.assembler.counters.tick_rebases == 0
+        assert_odometry_matches((driver.latest.odometry if driver.latest else None), robot)
 
 
 @pytest.mark.timeout(20)
@@ -307,7 +312,7 @@ async def test_no_server_means_backoff_not_a_crash_and_stop_is_prompt() -> None:
     await asyncio.sleep(0.5)
     status = driver.status()
     assert (
-        status["state"] in ("backoff", "connecting")
+        status["state"] in ("disconnected", "connecting")
         and "no socketcand server" in status["last_error"]
     )
     assert driver.counters.connects == 0
@@ -322,7 +327,7 @@ async def test_no_server_means_backoff_not_a_crash_and_stop_is_prompt() -> None:
 @pytest.mark.timeout(30)
 async def test_torque_off_holds_the_wheels() -> None:
     async with rig() as (robot, _sim, driver):
-        await until(lambda: driver.connected and driver.robot_status is not None, what="status")
+        await until(lambda: driver.ready and driver.robot_status is not None, what="status")
         await driver.set_torque(False)
         await until(
             lambda: driver.robot_status is not None and not driver.robot_status.torque_enabled,
@@ -345,14 +350,14 @@ async def test_emulated_robot_offers_can_encoders_and_can_be_unplugged() -> None
         driver = CanWheelDriver(spec)
         task = asyncio.create_task(driver.run())
         try:
-            await until(lambda: driver.connected, what="encoders up")
+            await until(lambda: driver.ready, what="encoders up")
             await drive(driver, 0.1, 0.3, 1.0)
             await settle(driver, emu.robot)
-            assert_odometry_matches(driver.latest_odometry, emu.robot)
+            assert_odometry_matches((driver.latest.odometry if driver.latest else None), emu.robot)
             emu.unplug("can")
-            await until(lambda: not driver.connected, what="encoders down")
+            await until(lambda: not driver.ready, what="encoders down")
             emu.plug("can")
-            await until(lambda: driver.connected, what="encoders back")
+            await until(lambda: driver.ready, what="encoders back")
         finally:
             await driver.stop()
             await asyncio.wait_for(task, 10)

@@ -35,7 +35,7 @@ async def test_odometry_over_socketcan_matches_the_true_pose() -> None:
     task = asyncio.create_task(driver.run())
     try:
         deadline = time.monotonic() + 5
-        while not driver.connected:
+        while not driver.ready:
             assert time.monotonic() < deadline, driver.status()
             await asyncio.sleep(0.02)
         end = time.monotonic() + 1.5
@@ -44,7 +44,7 @@ async def test_odometry_over_socketcan_matches_the_true_pose() -> None:
             await asyncio.sleep(0.05)
         driver.set_velocity(0.0, 0.0)
         await asyncio.sleep(0.5)
-        odom = driver.latest_odometry
+        odom = (driver.latest.odometry if driver.latest else None)
         assert odom is not None
         x, y, yaw = robot.pose
         assert math.hypot(x, y) > 0.1

@@ -38,9 +38,9 @@ from drivers.opencr import (
 )
 from drivers.opencr.control_table import encode_block
 from drivers.opencr.driver import encode_cmd_vel, quaternion_yaw
-from drivers.opencr.link import latency_summary_ms, next_deadline
 from drivers.samples import OdometrySample
 from drivers.tb3_models import MODELS
+from drivers.wheels.supervised import next_deadline
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 from firmware_sim.pty import PtyDevice
 from firmware_sim.robot import SimRobot
@@ -167,12 +167,6 @@ def test_schedule_skips_missed_ticks_instead_of_bursting() -> None:
     assert next_deadline(10.0, 0.05, 10.01) == pytest.approx(10.05)
     assert next_deadline(10.0, 0.05, 10.33) == pytest.approx(10.35)  # late: next on the grid
     assert next_deadline(10.0, 0.0, 12.0) == 12.0  # period 0: as fast as possible
-
-
-def test_latency_summary() -> None:
-    summary = latency_summary_ms([0.001 * k for k in range(1, 101)])
-    assert summary["median"] == pytest.approx(50.5) and summary["p99"] == pytest.approx(99.0)
-    assert latency_summary_ms([]) == {}
 
 
 # ---- against the fake board -----------------------------------------------------------------
@@ -409,7 +403,7 @@ async def test_port_unplugged_and_plugged_back_recovers_odometry(board: FakeOpen
         start = board.robot.pose
         board.robot.set_body_velocity(0.1, 0.3)  # the robot moves while the cable is out
         board.pty.unplug()
-        await wait_for(lambda: driver.counters.port_losses >= 1, timeout=10)
+        await wait_for(lambda: driver.counters.losses >= 1, timeout=10)
         status = driver.status()
         assert status["state"] in ("disconnected", "connecting") and not status["connected"]
         await asyncio.sleep(0.5)
@@ -480,7 +474,7 @@ async def test_emulator_scripted_drive_odometry_matches_true_pose(
         async with running(driver):
             truth = await drive_and_compare(emu, driver, odoms, script)
             status = driver.status()
-    assert status["model"] == "burger" and status["counters"]["port_losses"] == 0
+    assert status["model"] == "burger" and status["counters"]["losses"] == 0
     assert max(math.hypot(o.x, o.y) for o in odoms) > 0.1  # it really went somewhere
     assert_pose_close(odoms[-1], truth)
 
@@ -510,7 +504,7 @@ async def test_emulator_port_vanishes_mid_run_and_comes_back(tmp_path: Path) -> 
         async with running(driver):
             await wait_for(lambda: len(odoms) >= 3)
             emu.unplug("opencr")
-            await wait_for(lambda: driver.counters.port_losses >= 1, timeout=10)
+            await wait_for(lambda: driver.counters.losses >= 1, timeout=10)
             assert not driver.status()["connected"]
             await asyncio.sleep(0.7)  # a few failed reconnects with backoff
             failures = driver.counters.connect_failures

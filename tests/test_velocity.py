@@ -72,3 +72,11 @@ def test_generation_and_stop() -> None:
 def test_rejects_bad_limits(limits: tuple[float, float]) -> None:
     with pytest.raises(ValueError):
         VelocityCommand(*limits)
+
+
+def test_limits_that_shrink_after_a_command_apply_to_it() -> None:
+    """A wheel source learns the model at connection: a command set before must obey it."""
+    cmd = VelocityCommand(0.26, 2.84, clock=FakeClock())  # the widest of all models
+    cmd.set(0.25, 2.5)
+    cmd.max_linear, cmd.max_angular = 0.22, 1.82
+    assert cmd.current() == (0.22, 1.82)

@@ -1,4 +1,4 @@
-"""XL430Drive: the wheel motors directly (IDs 1 and 2 through a U2D2, docs/protocols/xl430.md).
+"""XL430Driver: the wheel motors directly (IDs 1 and 2 through a U2D2, docs/protocols/xl430.md).
 
 Against the project's emulated motors on a real PTY (firmware_sim MotorBusSim, the same
 two motors the emulated OpenCR drives), through the project's DynamixelClient; identity
@@ -21,7 +21,7 @@ from wheel_helpers import assert_pose_close, drive_and_compare, running, wait_fo
 from drivers.dynamixel.client import PingInfo
 from drivers.samples import OdometrySample
 from drivers.tb3_models import MODELS
-from drivers.xl430 import WrongMotorError, XL430Drive, XL430Sample, wheel_goal_raw
+from drivers.xl430 import WrongMotorError, XL430Driver, XL430Sample, wheel_goal_raw
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 
 
@@ -58,7 +58,7 @@ def test_wheel_goal_beyond_the_velocity_limit_keeps_the_curvature() -> None:
 async def test_setup_torque_on_and_samples_at_the_cycle_rate(tmp_path: Path) -> None:
     samples: list[XL430Sample] = []
     async with emulated(tmp_path) as emu:
-        driver = XL430Drive(str(tmp_path / "motors"), on_sample=samples.append)
+        driver = XL430Driver(str(tmp_path / "motors"), on_sample=samples.append)
         assert not emu.wheel_motors.left.torque_enabled
         async with running(driver):
             await wait_for(lambda: len(samples) >= 10)
@@ -75,7 +75,7 @@ async def test_setup_torque_on_and_samples_at_the_cycle_rate(tmp_path: Path) -> 
 @pytest.mark.timeout(60)
 async def test_waffle_motors_are_recognised(tmp_path: Path) -> None:
     async with emulated(tmp_path, model="waffle") as emu:
-        driver = XL430Drive(str(tmp_path / "motors"))
+        driver = XL430Driver(str(tmp_path / "motors"))
         async with running(driver):
             await wait_for(lambda: driver.connected)
             status = driver.status()
@@ -90,7 +90,7 @@ async def test_scripted_drive_odometry_matches_true_pose(tmp_path: Path) -> None
     odoms: list[OdometrySample] = []
     square = [(0.2, 0.0, 0.5), (0.0, 2.5, math.pi / 5)] * 4
     async with emulated(tmp_path) as emu:
-        driver = XL430Drive(str(tmp_path / "motors"), on_odometry=odoms.append)
+        driver = XL430Driver(str(tmp_path / "motors"), on_odometry=odoms.append)
         async with running(driver):
             truth = await drive_and_compare(emu, driver, odoms, square)
     assert max(math.hypot(o.x, o.y) for o in odoms) > 0.1
@@ -105,7 +105,7 @@ async def test_factory_configured_motors_are_set_up_as_turtlebot3_does(tmp_path:
         for motor in (left, right):
             motor.set("operating_mode", 3)  # position mode, factory default
         right.set("drive_mode", 0)  # not yet reversed
-        driver = XL430Drive(str(tmp_path / "motors"), on_odometry=odoms.append)
+        driver = XL430Driver(str(tmp_path / "motors"), on_odometry=odoms.append)
         async with running(driver):
             truth = await drive_and_compare(emu, driver, odoms, [(0.15, 0.8, 1.5)])
         assert left.get("operating_mode") == right.get("operating_mode") == 1
@@ -121,7 +121,7 @@ async def test_unreversed_right_motor_without_configure_is_corrected_in_software
     odoms: list[OdometrySample] = []
     async with emulated(tmp_path) as emu:
         emu.wheel_motors.right.set("drive_mode", 0)
-        driver = XL430Drive(str(tmp_path / "motors"), configure=False, on_odometry=odoms.append)
+        driver = XL430Driver(str(tmp_path / "motors"), configure=False, on_odometry=odoms.append)
         async with running(driver):
             truth = await drive_and_compare(emu, driver, odoms, [(0.15, -0.8, 1.5)])
             assert driver.status()["software_signs"] == (1, -1)
@@ -134,7 +134,7 @@ async def test_unreversed_right_motor_without_configure_is_corrected_in_software
 async def test_deadman_and_stop_zero_the_goal_velocity(tmp_path: Path) -> None:
     async with emulated(tmp_path) as emu:
         left = emu.wheel_motors.left
-        driver = XL430Drive(str(tmp_path / "motors"))
+        driver = XL430Driver(str(tmp_path / "motors"))
         task = asyncio.create_task(driver.run())
         try:
             await wait_for(lambda: driver.connected)
@@ -161,12 +161,12 @@ async def test_deadman_and_stop_zero_the_goal_velocity(tmp_path: Path) -> None:
 async def test_u2d2_unplugged_and_back_recovers(tmp_path: Path) -> None:
     odoms: list[OdometrySample] = []
     async with emulated(tmp_path) as emu:
-        driver = XL430Drive(str(tmp_path / "motors"), on_odometry=odoms.append)
+        driver = XL430Driver(str(tmp_path / "motors"), on_odometry=odoms.append)
         async with running(driver):
             await wait_for(lambda: len(odoms) >= 3)
             emu.unplug("motors")
             await wait_for(
-                lambda: driver.counters.port_losses + driver.counters.silences >= 1, timeout=10
+                lambda: driver.counters.losses + driver.counters.silences >= 1, timeout=10
             )
             assert not driver.status()["connected"]
             await asyncio.sleep(0.5)
@@ -180,7 +180,7 @@ async def test_u2d2_unplugged_and_back_recovers(tmp_path: Path) -> None:
 async def test_faulty_bus_is_counted_and_odometry_holds(tmp_path: Path) -> None:
     odoms: list[OdometrySample] = []
     async with emulated(tmp_path, faults="drop=9,corrupt=7,truncate=11,garbage=5") as emu:
-        driver = XL430Drive(str(tmp_path / "motors"), on_odometry=odoms.append)
+        driver = XL430Driver(str(tmp_path / "motors"), on_odometry=odoms.append)
         async with running(driver):
             truth = await drive_and_compare(emu, driver, odoms, [(0.12, 0.6, 1.5)])
             status = driver.status()
@@ -223,7 +223,7 @@ async def test_wrong_motors_are_a_fatal_clear_error(models: dict[int, int]) -> N
     async def factory(path: str, baudrate: int) -> FakeMotorClient:
         return client
 
-    driver = XL430Drive("/dev/fake", client_factory=factory)
+    driver = XL430Driver("/dev/fake", client_factory=factory)
     with pytest.raises(WrongMotorError, match="wheel motor|differ"):
         await asyncio.wait_for(driver.run(), 5)
     assert not client.writes  # nothing written to motors we do not know

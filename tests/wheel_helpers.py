@@ -1,4 +1,4 @@
-"""Helpers for the wheel-source driver tests (OpenCRDriver, XL430Drive): run a driver, drive a
+"""Helpers for the wheel-source driver tests (OpenCRDriver, XL430Driver): run a driver, drive a
 script through it, compare its odometry with the emulated robot's true motion."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import time
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
-from drivers.opencr.link import WheelSourceLink
 from drivers.samples import OdometrySample
+from drivers.wheels.dynamixel import DynamixelWheelSource
 from firmware_sim.emulator import EmulatedRobot
 
 Pose = tuple[float, float, float]
@@ -26,7 +26,7 @@ async def wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> None:
 
 
 @contextlib.asynccontextmanager
-async def running(driver: WheelSourceLink[Any]) -> AsyncIterator[asyncio.Task[None]]:
+async def running(driver: DynamixelWheelSource[Any]) -> AsyncIterator[asyncio.Task[None]]:
     """``driver.run()`` as a task for the block; stopped (and awaited) after it."""
     task = asyncio.create_task(driver.run())
     try:
@@ -61,7 +61,7 @@ def assert_pose_close(odom: OdometrySample, truth: Pose) -> None:
 
 
 async def drive_script(
-    driver: WheelSourceLink[Any], steps: list[tuple[float, float, float]]
+    driver: DynamixelWheelSource[Any], steps: list[tuple[float, float, float]]
 ) -> None:
     """Command (v, w) for d seconds each, refreshing within the 0.5 s deadman."""
     for v, w, duration in steps:
@@ -74,7 +74,7 @@ async def drive_script(
 
 async def drive_and_compare(
     emu: EmulatedRobot,
-    driver: WheelSourceLink[Any],
+    driver: DynamixelWheelSource[Any],
     odoms: list[OdometrySample],
     script: list[tuple[float, float, float]],
 ) -> Pose:

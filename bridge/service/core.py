@@ -35,6 +35,7 @@ from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
 from bridge.service.localizer import Localizer, OdometryHistory, PoseResult
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
+from drivers.health import percentiles
 from drivers.lds01 import RANGE_MAX_M as LDS01_RANGE_MAX_M
 from drivers.lds01 import LDS01Driver
 from drivers.lds02 import RANGE_MAX_M as LDS02_RANGE_MAX_M
@@ -43,7 +44,8 @@ from drivers.opencr.driver import FirmwareMismatchError, OpenCRDriver, WrongDevi
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
 from drivers.tb3_models import TB3Model, model_by_name
-from drivers.xl430.drive import WrongMotorError, XL430Drive
+from drivers.wheels import WheelSource
+from drivers.xl430.driver import WrongMotorError, XL430Driver
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig
 from estimator.raycast import RayCaster, make_ray_caster
@@ -80,16 +82,6 @@ class _ScanJob:
     stamp: float  # the middle of the revolution: the pose the scan is most representative of
     odom: tuple[float, float, float]
     beam_odom: np.ndarray | None  # (B, 3) odometry pose at each beam's time (for deskewing)
-
-
-def percentiles(values: Any, ps: tuple[int, ...] = (50, 95, 99)) -> dict[str, float | None]:
-    arr = np.asarray(list(values), dtype=np.float64)
-    if arr.size == 0:
-        empty: dict[str, float | None] = {f"p{p}": None for p in ps}
-        return empty | {"max": None}
-    out: dict[str, float | None] = {f"p{p}": round(float(np.percentile(arr, p)), 2) for p in ps}
-    out["max"] = round(float(arr.max()), 2)
-    return out
 
 
 class BridgeService:
@@ -137,12 +129,14 @@ class BridgeService:
         self.recording = ServiceRecording(rec.out, rec.raw) if recording else None
         if self.recording is not None:
             self.listeners.append(self.recording.pose)
-        self.wheels = Supervised("wheels", self._make_wheels, fatal=FATAL_DEVICE_ERRORS)
+        self.wheels: Supervised[WheelSource] = Supervised(
+            "wheels", self._make_wheels, fatal=FATAL_DEVICE_ERRORS
+        )
         self.lidar = Supervised("lidar", self._make_lidar, fatal=FATAL_DEVICE_ERRORS)
 
     # -- devices ------------------------------------------------------------------------------
 
-    def _make_wheels(self) -> OpenCRDriver | XL430Drive | CanWheelDriver:
+    def _make_wheels(self) -> WheelSource:
         """The wheel source: CAN encoders (--can), XL430 motors through a U2D2 (--motors), or the OpenCR."""
         d, on_odom = self.config.devices, self._on_odometry
         if d.can is not None:
@@ -151,7 +145,7 @@ class BridgeService:
                 d.can, model=d.model or "burger", on_odometry=on_odom, clock=self.clock
             )
         if d.motors is not None:
-            return XL430Drive(
+            return XL430Driver(
                 d.motors,
                 baudrate=d.motors_baud,
                 model=d.model,
@@ -182,7 +176,7 @@ class BridgeService:
         if self.config.devices.model is not None:
             return model_by_name(self.config.devices.model)
         driver = self.wheels.driver
-        return getattr(driver, "model", None) if driver is not None else None
+        return driver.model if driver is not None else None
 
     # -- callbacks on the loop (drivers, Zenoh) -----------------------------------------------------
 
@@ -213,21 +207,17 @@ class BridgeService:
             )  # after the hand-off: not on the latency path
 
     def wheels_ready(self) -> bool:
-        """Connected, and (OpenCR) the board has seen our heartbeat: before that the firmware
-        zeroes every velocity command (protocols.md §2.6)."""
+        """The wheel source can take velocity commands now (WheelSource.ready: connected,
+        samples flowing, and e.g. the OpenCR has seen our heartbeat; docs/wheel_sources.md)."""
         driver = self.wheels.driver
-        if driver is None or not driver.connected:
-            return False
-        if not hasattr(driver, "latest"):  # CAN: connected means encoders and commands flow
-            return True
-        latest = driver.latest
-        return bool(getattr(latest, "ros2_connected", latest is not None))
+        return driver is not None and driver.ready
 
     def set_velocity(self, v: float, w: float) -> None:
         """Command the wheel source; ValueError when it cannot take commands now."""
-        if not self.wheels_ready():
+        driver = self.wheels.driver
+        if driver is None or not driver.ready:
             raise ValueError("the wheel source is not connected (or not ready) yet")
-        self.wheels.driver.set_velocity(v, w)
+        driver.set_velocity(v, w)
 
     def _on_cmd_vel(self, cmd: CmdVel) -> None:
         if self.cmd_vel_refusal is not None:

@@ -2,7 +2,7 @@
 group that shuts down in order.
 
 The drivers already reconnect on their own when a port vanishes or a device goes silent
-(drivers/opencr/link.py, drivers/lidar_link.py). What is left for the service is a driver
+(drivers/wheels/supervised.py, drivers/lidar_link.py). What is left for the service is a driver
 whose ``run()`` itself fails (a bug, an unexpected exception): :class:`Supervised` builds a
 fresh driver and starts it again after 0.5, 1, 2 ... 30 s, counts the restarts, and keeps the
 reason for ``NS/status``. Errors listed as ``fatal`` (the device on the port is the wrong
@@ -23,7 +23,9 @@ import contextlib
 import logging
 from collections.abc import Callable, Coroutine, Iterable
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Any, Generic, Protocol, TypeVar
+
+from drivers.health import Backoff
 
 __all__ = ["Driver", "NamedTask", "Supervised", "TaskSupervisor"]
 
@@ -38,7 +40,8 @@ NamedTask = tuple[str, Callable[[], Coroutine[Any, Any, None]]]
 
 
 class Driver(Protocol):
-    """What every device driver here offers (OpenCRDriver, XL430Drive, LDS01Driver, LDS02Driver)."""
+    """What every device driver here offers (the wheel sources of drivers.wheels, LDS01Driver,
+    LDS02Driver)."""
 
     async def run(self) -> None: ...
 
@@ -47,13 +50,16 @@ class Driver(Protocol):
     def status(self) -> dict[str, Any]: ...
 
 
-class Supervised:
+DriverT = TypeVar("DriverT", bound=Driver)
+
+
+class Supervised(Generic[DriverT]):
     """One device: the current driver instance, its restarts, and the last failure."""
 
     def __init__(
         self,
         name: str,
-        factory: Callable[[], Any],
+        factory: Callable[[], DriverT],
         *,
         fatal: tuple[type[BaseException], ...] = (),
         backoff_initial_s: float = BACKOFF_INITIAL_S,
@@ -62,19 +68,19 @@ class Supervised:
         self.name = name
         self._factory = factory
         self._fatal = fatal
-        self._backoff = (backoff_initial_s, backoff_max_s)
-        self.driver: Any = None
+        self._backoff = Backoff(backoff_initial_s, backoff_max_s)  # drivers/health.py
+        self.driver: DriverT | None = None
         self.restarts = 0
         self.last_failure: str | None = None
         self._stopping = asyncio.Event()
 
     async def run(self) -> None:
         """Run drivers until :meth:`stop`; raises only the fatal errors."""
-        backoff = self._backoff[0]
         while not self._stopping.is_set():
-            self.driver = self._factory()
+            driver = self.driver = self._factory()
+            backoff = self._backoff.next()
             try:
-                await self.driver.run()
+                await driver.run()
                 if self._stopping.is_set():
                     return
                 raise RuntimeError("driver run() returned without being stopped")
@@ -93,7 +99,6 @@ class Supervised:
                 return
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stopping.wait(), backoff)
-            backoff = min(2 * backoff, self._backoff[1])
 
     async def stop(self) -> None:
         """Ask the current driver to stop (its own ordered stop: cmd_vel 0, lidar 'e')."""

@@ -9,8 +9,15 @@
 See docs/can.md for the frames (drivers/can/tb3_wheels.dbc) and the spec strings.
 """
 
-from drivers.can.bus import BusReader, BusSpec, open_bus, parse_bus_spec, probe_tcp, run_in_thread
-from drivers.can.driver import CanDriverCounters, CanRobotStatus, CanWheelDriver, GroundTruth
+from drivers.can.assembler import EncoderAssembler, EncoderPair
+from drivers.can.bus import BusSpec, open_bus, parse_bus_spec, probe_tcp, run_in_thread
+from drivers.can.driver import (
+    CanDriverCounters,
+    CanRobotStatus,
+    CanWheelDriver,
+    CanWheelSample,
+    GroundTruth,
+)
 from drivers.can.profile import (
     DEFAULT_DBC,
     CanCodec,
@@ -28,7 +35,6 @@ from drivers.can.profile import (
 
 __all__ = [
     "DEFAULT_DBC",
-    "BusReader",
     "BusSpec",
     "CanCodec",
     "CanCodecCounters",
@@ -38,9 +44,12 @@ __all__ = [
     "CanProtocolError",
     "CanRobotStatus",
     "CanWheelDriver",
+    "CanWheelSample",
     "ChecksumError",
     "CounterError",
     "DlcError",
+    "EncoderAssembler",
+    "EncoderPair",
     "GroundTruth",
     "crc8_j1850",
     "open_bus",

@@ -1,4 +1,4 @@
-"""python-can buses from spec strings, and frames handed to the asyncio loop.
+"""python-can buses from spec strings, opened without blocking the asyncio loop.
 
 Spec strings (the ``--can`` option; docs/can.md):
 
@@ -16,14 +16,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import can
 
-__all__ = ["BusReader", "BusSpec", "open_bus", "parse_bus_spec", "probe_tcp", "run_in_thread"]
+__all__ = ["BusSpec", "open_bus", "parse_bus_spec", "probe_tcp", "run_in_thread"]
 
 DEFAULT_SOCKETCAND_CHANNEL = "vcan0"
 _T = TypeVar("_T")
@@ -105,99 +104,6 @@ async def probe_tcp(host: str, port: int, timeout: float = 1.0) -> bool:
     with contextlib.suppress(OSError):
         await writer.wait_closed()
     return True
-
-
-class BusReader:
-    """Hands every received message to the event loop: ``on_message(msg)`` in loop context.
-
-    A bus with a file descriptor (SocketCAN) is watched by the loop itself; other buses
-    (virtual, socketcand) are read by one thread. Errors from the bus go to ``on_error``
-    (once) and end the reading. python-can's socketcand client returns "no message" at
-    once, forever, when the server has closed the connection; many such instant returns
-    in a row are reported as a lost connection.
-    """
-
-    def __init__(
-        self,
-        bus: can.BusABC,
-        loop: asyncio.AbstractEventLoop,
-        on_message: Callable[[can.Message], None],
-        on_error: Callable[[Exception], None],
-        *,
-        name: str = "tb3-can-rx",
-        poll_s: float = 0.05,
-    ) -> None:
-        self.bus = bus
-        self._loop = loop
-        self._on_message = on_message
-        self._on_error = on_error
-        self._name = name
-        self._poll_s = poll_s
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._fd: int | None = None
-
-    def start(self) -> None:
-        try:
-            fd = self.bus.fileno()
-        except NotImplementedError:
-            fd = -1
-        if fd >= 0:
-            self._fd = fd
-            self._loop.add_reader(fd, self._drain)
-        else:
-            self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
-            self._thread.start()
-
-    def stop(self) -> None:
-        """Stop reading (joins the thread; at most one poll period)."""
-        self._stop.set()
-        if self._fd is not None:
-            with contextlib.suppress(Exception):
-                self._loop.remove_reader(self._fd)
-            self._fd = None
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def _drain(self) -> None:
-        try:
-            while (msg := self.bus.recv(0.0)) is not None:
-                self._on_message(msg)
-        except (can.CanError, OSError) as exc:
-            self._report(exc)
-
-    def _report(self, exc: Exception) -> None:
-        if self._stop.is_set():
-            return
-        if self._fd is not None:
-            with contextlib.suppress(Exception):
-                self._loop.remove_reader(self._fd)
-            self._fd = None
-        self._on_error(exc)
-
-    def _run(self) -> None:
-        instant = 0
-        while not self._stop.is_set():
-            started = time.monotonic()
-            try:
-                msg = self.bus.recv(self._poll_s)
-            except Exception as exc:  # python-can wraps transport failures variously
-                if not self._stop.is_set():
-                    self._call(self._report, exc)
-                return
-            if msg is not None:
-                instant = 0
-                self._call(self._on_message, msg)
-                continue
-            instant = instant + 1 if time.monotonic() - started < self._poll_s / 10 else 0
-            if instant >= 200:
-                self._call(self._report, ConnectionError("the CAN server closed the connection"))
-                return
-
-    def _call(self, fn: Callable[..., None], arg: object) -> None:
-        with contextlib.suppress(RuntimeError):  # loop already closed: nobody to tell
-            self._loop.call_soon_threadsafe(fn, arg)
 
 
 async def run_in_thread(fn: Callable[..., _T], *args: Any) -> _T:

@@ -8,15 +8,19 @@ It does what turtlebot3_node does on the wire (docs/protocols/opencr.md §4), al
   encoders, wheel odometry, IMU, battery, buttons, bumpers, torque;
 - every 100 ms (10 Hz): Write heartbeat counter at 19 (the firmware zeroes cmd_vel after
   500 ms without it, §2.6);
-- cmd_vel: Write 150, 24 bytes = int32 × 6 [int(v·100), 0, 0, 0, 0, int(w·100)],
+- cmd_vel: Write 150 (``cmd_velocity_linear_x`` .. ``cmd_velocity_angular_z``), 24 bytes = int32 × 6 [int(v·100), 0, 0, 0, 0, int(w·100)],
   truncated toward zero, whenever the commanded value (clamped, 0.5 s deadman) changes, and
   again after every heartbeat: the firmware ignores cmd_vel while its ROS link is down (before
   the first heartbeat change, and after any 500 ms gap), so a steady command must be repeated,
   as turtlebot3_node repeats it with every cmd_vel message;
 - services: torque (149), sound (50), IMU recalibration (59).
 
+Every address comes from the control table (drivers/opencr/control_table.py, OPENCR_ITEMS).
 A failed read keeps the last sample (as the node keeps its cache); a port that disappears
-or a board that stops answering makes it reconnect with backoff (see drivers.opencr.link).
+or a board that stops answering makes it reconnect with backoff, and a board whose samples
+stop is reported as stalled (drivers/wheels/supervised.py). The driver is *ready* for
+velocity commands once the board reports ``connect_ros2``: before that the firmware ignores
+them.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from drivers.dynamixel.errors import DynamixelError, ProtocolError
+from drivers.health import percentiles
 from drivers.odometry import unwrap_int32
 from drivers.opencr.control_table import (
     OPENCR_FIRMWARE_VERSION,
@@ -43,15 +48,10 @@ from drivers.opencr.control_table import (
     ItemValue,
     decode_block,
 )
-from drivers.opencr.link import (
-    ClientFactory,
-    DynamixelLink,
-    WheelSourceLink,
-    latency_summary_ms,
-    next_deadline,
-)
 from drivers.samples import EncoderSample, OdometrySample
 from drivers.tb3_models import model_by_information
+from drivers.wheels.dynamixel import ClientFactory, DynamixelClientAPI, DynamixelWheelSource
+from drivers.wheels.supervised import next_deadline
 
 __all__ = [
     "BatterySample",
@@ -69,6 +69,11 @@ __all__ = [
 READ_PERIOD_S = 0.05  # turtlebot3_node: control table read every 50 ms (§2.4)
 HEARTBEAT_PERIOD_S = 0.1  # turtlebot3_node: heartbeat every 100 ms (§2.4)
 _NOT_TB3_ROS2 = "this is not an OpenCR with the TurtleBot3 ROS 2 firmware"
+IDENTITY_START = OPENCR_ITEMS["model_number"].address  # 0..9: model, model info, firmware
+IDENTITY_LENGTH = READ_BLOCK_START - IDENTITY_START
+HEARTBEAT = OPENCR_ITEMS["heartbeat"]
+CMD_VEL_START = OPENCR_ITEMS["cmd_velocity_linear_x"].address
+CMD_VEL_LENGTH = OPENCR_ITEMS["cmd_velocity_angular_z"].end - CMD_VEL_START  # 6 × i32
 
 Vec3 = tuple[float, float, float]
 
@@ -139,15 +144,14 @@ def quaternion_yaw(w: float, x: float, y: float, z: float) -> float:
 
 
 def encode_cmd_vel(v: float, w: float) -> bytes:
-    """The 24 bytes written at address 150: int(v·100), 0, 0, 0, 0, int(w·100) (§2.4 step 6)."""
-    return struct.pack("<6i", int(v * 100), 0, 0, 0, 0, int(w * 100))
+    """The 24 bytes written at ``cmd_velocity_linear_x`` (150): linear x, y, z, angular x, y,
+    z as int32 in 0.01 units, truncated toward zero: int(v·100), 0, 0, 0, 0, int(w·100)."""
+    data = struct.pack("<6i", int(v * 100), 0, 0, 0, 0, int(w * 100))
+    assert len(data) == CMD_VEL_LENGTH
+    return data
 
 
-def _clamp(value: float, limit: float) -> float:
-    return max(-limit, min(limit, value))
-
-
-class OpenCRDriver(WheelSourceLink[OpenCRSample]):
+class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
     """The OpenCR as a wheel source: samples and odometry out, velocity commands in."""
 
     fatal_errors = (WrongDeviceError, FirmwareMismatchError)
@@ -165,7 +169,7 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
         read_period_s: float = READ_PERIOD_S,
         heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
         client_factory: ClientFactory | None = None,
-        **link_options: float,
+        **supervision: float,
     ) -> None:
         super().__init__(
             path,
@@ -175,7 +179,7 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
             on_sample=on_sample,
             clock=clock,
             client_factory=client_factory,
-            **link_options,
+            **supervision,
         )
         self.use_imu = use_imu
         self._read_period_s = read_period_s
@@ -191,7 +195,7 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
         self.cmd_vel_writes = 0
 
     # -- commands ---------------------------------------------------------------------------
-    def _client_or_raise(self) -> DynamixelLink:
+    def _client_or_raise(self) -> DynamixelClientAPI:
         if self._client is None or not self.connected:
             raise NotConnectedError(f"{self.path}: OpenCR not connected ({self._last_error})")
         return self._client
@@ -215,11 +219,17 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
         await self._write_item("imu_re_calibration", True)
 
     # -- session ----------------------------------------------------------------------------
-    async def _connected(self, client: DynamixelLink) -> None:
-        data = await client.read(OPENCR_ID, 0, 10)
-        if len(data) != 10:
-            raise ProtocolError(f"identity read returned {len(data)} bytes, expected 10")
-        ident = decode_block(0, data)
+    def _ready(self) -> bool:
+        # the firmware obeys cmd_vel only while it sees our heartbeat (connect_ros2)
+        return self.latest is not None and self.latest.ros2_connected
+
+    async def _connected(self, client: DynamixelClientAPI) -> None:
+        data = await client.read(OPENCR_ID, IDENTITY_START, IDENTITY_LENGTH)
+        if len(data) != IDENTITY_LENGTH:
+            raise ProtocolError(
+                f"identity read returned {len(data)} bytes, expected {IDENTITY_LENGTH}"
+            )
+        ident = decode_block(IDENTITY_START, data)
         model_number = int(ident["model_number"])
         firmware = int(ident["firmware_version"])
         if model_number != OPENCR_MODEL_NUMBER:
@@ -243,7 +253,7 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
         self._model_known(use_imu=self.use_imu)
         self._sent_cmd = None  # the board may have restarted: send the command afresh
 
-    async def _session(self, client: DynamixelLink) -> None:
+    async def _session(self, client: DynamixelClientAPI) -> None:
         loop = asyncio.get_running_loop()
         next_read = next_beat = loop.time()
         while not self._stopping.is_set():
@@ -257,33 +267,31 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
             if loop.time() >= next_read:
                 await self._read_cycle(client)
                 next_read = next_deadline(next_read, self._read_period_s, now)
-            self._check_silence()
+            self._watch()
             await self._wait(min(next_read, next_beat) - loop.time())
 
-    async def _on_stop(self, client: DynamixelLink) -> None:
+    async def _on_stop(self, client: DynamixelClientAPI) -> None:
         self._command.stop()
-        await client.write(OPENCR_ID, 150, encode_cmd_vel(0.0, 0.0))
+        await client.write(OPENCR_ID, CMD_VEL_START, encode_cmd_vel(0.0, 0.0))
 
-    async def _send_heartbeat(self, client: DynamixelLink) -> None:
+    async def _send_heartbeat(self, client: DynamixelClientAPI) -> None:
         # §2.4 step 5: a uint8 counter that starts at 0 and wraps; any change feeds the watchdog.
-        ok, _ = await self._call(client.write(OPENCR_ID, 19, bytes((self._heartbeat,))))
+        beat = HEARTBEAT.encode(self._heartbeat)
+        ok, _ = await self._call(client.write(OPENCR_ID, HEARTBEAT.address, beat))
         self._heartbeat = (self._heartbeat + 1) & 0xFF
         self.heartbeats += ok
 
-    async def _send_velocity(self, client: DynamixelLink) -> None:
-        assert self.model is not None
-        v, w = self._command.current()
-        payload = encode_cmd_vel(
-            _clamp(v, self.model.max_linear_m_s), _clamp(w, self.model.max_angular_rad_s)
-        )
+    async def _send_velocity(self, client: DynamixelClientAPI) -> None:
+        # the command is clamped to the model's limits when read (drivers/velocity.py)
+        payload = encode_cmd_vel(*self._command.current())
         if payload == self._sent_cmd:
             return
-        ok, _ = await self._call(client.write(OPENCR_ID, 150, payload))
+        ok, _ = await self._call(client.write(OPENCR_ID, CMD_VEL_START, payload))
         # On failure the command goes out again on the next pass of the cycle.
         self._sent_cmd = payload if ok else None
         self.cmd_vel_writes += ok
 
-    async def _read_cycle(self, client: DynamixelLink) -> None:
+    async def _read_cycle(self, client: DynamixelClientAPI) -> None:
         started = asyncio.get_running_loop().time()
         ok, data = await self._call(client.read(OPENCR_ID, READ_BLOCK_START, READ_BLOCK_LENGTH))
         if not ok or data is None:
@@ -359,13 +367,12 @@ class OpenCRDriver(WheelSourceLink[OpenCRSample]):
 
     def _status_extra(self) -> dict[str, Any]:
         return {
-            "model": self.model.name if self.model else None,
             "firmware_version": self.firmware_version,
             "use_imu": self.use_imu,
+            "ros2_connected": self.latest.ros2_connected if self.latest else False,
             "heartbeats": self.heartbeats,
             "cmd_vel_writes": self.cmd_vel_writes,
-            "command": self._command.current(),
-            "read_rtt_ms": latency_summary_ms(list(self.read_latencies_s)[-200:]),
+            "read_rtt_ms": percentiles(list(self.read_latencies_s)[-200:], scale=1000),
         }
 
 

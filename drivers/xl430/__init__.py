@@ -18,10 +18,10 @@ from drivers.xl430.control_table import (
     XM430_TABLE,
     items_for_model,
 )
-from drivers.xl430.drive import (
+from drivers.xl430.driver import (
     MotorSetupError,
     WrongMotorError,
-    XL430Drive,
+    XL430Driver,
     XL430Sample,
     wheel_goal_raw,
 )
@@ -29,7 +29,7 @@ from drivers.xl430.drive import (
 __all__ = [
     "MotorSetupError",
     "WrongMotorError",
-    "XL430Drive",
+    "XL430Driver",
     "XL430Sample",
     "wheel_goal_raw",
     "DRIVE_MODE_REVERSE",

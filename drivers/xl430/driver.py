@@ -16,6 +16,8 @@ The cycle (every ``period_s``, 20 Hz by default):
   VelocityCommand (clamped, 0.5 s deadman): wheel m/s = v ∓ w·L/2, → rad/s → 0.229 rpm
   units, truncated toward zero and clamped to each motor's Velocity Limit (44).
 Sync Write gets no reply, so it is sent every cycle: a lost packet costs one period.
+Addresses come from the motor's control table (drivers/xl430/control_table.py). The driver is
+*ready* for velocity commands once the first sample of a session has been read.
 """
 
 from __future__ import annotations
@@ -30,9 +32,10 @@ from typing import Any
 
 from drivers.dynamixel.errors import DynamixelError, ProtocolError
 from drivers.odometry import unwrap_int32
-from drivers.opencr.link import ClientFactory, DynamixelLink, WheelSourceLink, next_deadline
 from drivers.samples import EncoderSample, OdometrySample
 from drivers.tb3_models import MODELS, TB3Model
+from drivers.wheels.dynamixel import ClientFactory, DynamixelClientAPI, DynamixelWheelSource
+from drivers.wheels.supervised import next_deadline
 from drivers.xl430.control_table import (
     DRIVE_MODE_REVERSE,
     LEFT_ID,
@@ -40,16 +43,20 @@ from drivers.xl430.control_table import (
     RIGHT_ID,
     TICKS_PER_REV,
     VELOCITY_UNIT_RAD_S,
+    XL430_ITEMS,
     XL430_MODEL_NUMBER,
     XM430_MODEL_NUMBER,
     items_for_model,
 )
 
-__all__ = ["MotorSetupError", "WrongMotorError", "XL430Drive", "XL430Sample", "wheel_goal_raw"]
+__all__ = ["MotorSetupError", "WrongMotorError", "XL430Driver", "XL430Sample", "wheel_goal_raw"]
 
 PERIOD_S = 0.05
-_PRESENT_START = 128  # Present Velocity (128, i32) then Present Position (132, i32)
-_PRESENT_LENGTH = 8
+# the items the cycle uses sit at the same addresses on the XL430 and the XM430
+_GOAL_VELOCITY = XL430_ITEMS["goal_velocity"]
+_TORQUE_ENABLE = XL430_ITEMS["torque_enable"]
+_PRESENT_START = XL430_ITEMS["present_velocity"].address  # Present Velocity, Present Position
+_PRESENT_LENGTH = XL430_ITEMS["present_position"].end - _PRESENT_START
 
 
 class WrongMotorError(DynamixelError):
@@ -89,7 +96,7 @@ def wheel_goal_raw(v: float, w: float, model: TB3Model, limit_raw: int) -> tuple
     return left, right
 
 
-class XL430Drive(WheelSourceLink[XL430Sample]):
+class XL430Driver(DynamixelWheelSource[XL430Sample]):
     """Two wheel motors on one bus as a wheel source (same interface as OpenCRDriver)."""
 
     fatal_errors = (WrongMotorError,)
@@ -106,7 +113,7 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
         clock: Callable[[], float] = time.time,
         period_s: float = PERIOD_S,
         client_factory: ClientFactory | None = None,
-        **link_options: float,
+        **supervision: float,
     ) -> None:
         super().__init__(
             path,
@@ -116,7 +123,7 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
             on_sample=on_sample,
             clock=clock,
             client_factory=client_factory,
-            **link_options,
+            **supervision,
         )
         self.configure = configure
         self._period_s = period_s
@@ -132,10 +139,13 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
         if client is None or not self.connected:
             raise DynamixelError(f"{self.path}: motors not connected ({self._last_error})")
         for id in (LEFT_ID, RIGHT_ID):
-            await client.write(id, 64, bytes((1 if on else 0,)))
+            await client.write(id, _TORQUE_ENABLE.address, _TORQUE_ENABLE.encode(int(on)))
+
+    def _ready(self) -> bool:
+        return self.latest is not None
 
     # -- setup --------------------------------------------------------------------------------
-    async def _connected(self, client: DynamixelLink) -> None:
+    async def _connected(self, client: DynamixelClientAPI) -> None:
         models = {}
         for id in (LEFT_ID, RIGHT_ID):
             info = await client.ping(id)
@@ -155,7 +165,7 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
         self._model_known()
         await self._setup_motors(client)
 
-    async def _setup_motors(self, client: DynamixelLink) -> None:
+    async def _setup_motors(self, client: DynamixelClientAPI) -> None:
         """Velocity mode, right motor reversed (FW-SETUP), torque on; read the speed limit."""
         items = items_for_model(self.motor_model_number or XL430_MODEL_NUMBER)
         drive_mode, mode, torque = (
@@ -190,7 +200,7 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
             await client.write(id, torque.address, b"\x01")
 
     # -- cycle --------------------------------------------------------------------------------
-    async def _session(self, client: DynamixelLink) -> None:
+    async def _session(self, client: DynamixelClientAPI) -> None:
         loop = asyncio.get_running_loop()
         deadline = loop.time()
         while not self._stopping.is_set():
@@ -200,24 +210,26 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
             if now >= deadline:
                 await self._read_cycle(client)
                 deadline = next_deadline(deadline, self._period_s, now)
-            self._check_silence()
+            self._watch()
             await self._wait(deadline - loop.time())
 
-    async def _on_stop(self, client: DynamixelLink) -> None:
+    async def _on_stop(self, client: DynamixelClientAPI) -> None:
         self._command.stop()
         await self._send_goal(client)
 
-    async def _send_goal(self, client: DynamixelLink) -> None:
+    async def _send_goal(self, client: DynamixelClientAPI) -> None:
         assert self.model is not None
         left, right = wheel_goal_raw(*self._command.current(), self.model, self._limit_raw)
         data = {
             LEFT_ID: struct.pack("<i", left * self._signs[0]),
             RIGHT_ID: struct.pack("<i", right * self._signs[1]),
         }
-        ok, _ = await self._call(client.sync_write(104, 4, data), alive=False)
+        ok, _ = await self._call(
+            client.sync_write(_GOAL_VELOCITY.address, _GOAL_VELOCITY.size, data), alive=False
+        )
         self.goal_writes += ok
 
-    async def _read_cycle(self, client: DynamixelLink) -> None:
+    async def _read_cycle(self, client: DynamixelClientAPI) -> None:
         ok, replies = await self._call(
             client.sync_read(_PRESENT_START, _PRESENT_LENGTH, (LEFT_ID, RIGHT_ID))
         )
@@ -266,10 +278,8 @@ class XL430Drive(WheelSourceLink[XL430Sample]):
 
     def _status_extra(self) -> dict[str, Any]:
         return {
-            "model": self.model.name if self.model else None,
             "motor_model_number": self.motor_model_number,
             "velocity_limit_raw": self._limit_raw,
             "software_signs": self._signs,
             "goal_writes": self.goal_writes,
-            "command": self._command.current(),
         }

@@ -1,0 +1,157 @@
+"""Health figures every device driver reports the same way: backoff, rate, stall, percentiles.
+
+One policy each, shared by the wheel sources (drivers/wheels/), the lidars
+(drivers/lidar_link.py) and the bridge service:
+
+- :class:`Backoff` — the wait between reconnection attempts: 0.2 s, doubling, at most 2 s,
+  back to 0.2 s once a session was established.
+- :class:`RateEstimator` — samples per second over the last ``window_s`` (2 s), which decays
+  while no sample arrives and is 0 once the device is *stalled*: silent for more than
+  ``stall_after_s``.
+- :func:`percentiles` — ``{"p50", "p95", "p99", "max"}`` of a series (None when empty).
+
+The silence thresholds (see docs/health.md):
+
+- ``STALL_AFTER_S = 0.5`` s: a device that sent nothing for half a second is *stalled*
+  (``status()["stalled"]``, rate 0). Half a second is the ``cmd_vel`` deadman
+  (drivers/velocity.py): a gap shorter than the deadman is scheduling jitter the command path
+  already tolerates (the last command keeps driving), so no wheel source refuses a command
+  for it. It is 10 periods of the 20 Hz DYNAMIXEL wheel sources, 25 of the 50 Hz CAN
+  encoders, 2.5 revolutions of the LDS-01: a loaded 2-core machine delays a period by
+  tens of milliseconds, not by ten periods. And it is short enough to show a silent device
+  as stalled within 1 s.
+- ``RECONNECT_AFTER_S = 2.0`` s: silent that long, the session is closed and opened again
+  (a device that rebooted or a server that went away). Four deadmen: a reconnection costs a
+  session set-up, so only a real fault should cause one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+
+__all__ = [
+    "BACKOFF_INITIAL_S",
+    "BACKOFF_MAX_S",
+    "RECONNECT_AFTER_S",
+    "STALL_AFTER_S",
+    "Backoff",
+    "RateEstimator",
+    "percentiles",
+]
+
+BACKOFF_INITIAL_S = 0.2
+BACKOFF_MAX_S = 2.0
+STALL_AFTER_S = 0.5  # = the cmd_vel deadman (drivers/velocity.py DEADMAN_TIMEOUT_S)
+RECONNECT_AFTER_S = 2.0  # silent this long: close the session and open it again
+RATE_WINDOW_S = 2.0
+
+
+class Backoff:
+    """Exponential wait between attempts: ``initial_s``, doubling up to ``max_s``.
+
+    ``next()`` gives the wait before the next attempt (and doubles the one after);
+    ``reset()`` after a success starts again from ``initial_s``.
+    """
+
+    def __init__(self, initial_s: float = BACKOFF_INITIAL_S, max_s: float = BACKOFF_MAX_S) -> None:
+        if not (0 < initial_s <= max_s and math.isfinite(max_s)):
+            raise ValueError(f"backoff needs 0 < initial <= max, got {initial_s}, {max_s}")
+        self.initial_s = float(initial_s)
+        self.max_s = float(max_s)
+        self._next = self.initial_s
+
+    def next(self) -> float:
+        wait = self._next
+        self._next = min(2 * self._next, self.max_s)
+        return wait
+
+    def reset(self) -> None:
+        self._next = self.initial_s
+
+
+class RateEstimator:
+    """Events per second over a sliding window; 0 once silent for ``stall_after_s``.
+
+    ``tick()`` records an event at the clock's time. ``rate_hz()`` is (n − 1) / span of the
+    events within the last ``window_s``, where the span reaches to *now* once the silence
+    is longer than one mean interval: the figure decays while nothing arrives instead of
+    holding the last rate, and drops to 0 when the device is stalled.
+    """
+
+    def __init__(
+        self,
+        *,
+        window_s: float = RATE_WINDOW_S,
+        stall_after_s: float = STALL_AFTER_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (stall_after_s > 0 and window_s > 0):
+            raise ValueError("window_s and stall_after_s must be positive")
+        self.window_s = float(window_s)
+        self.stall_after_s = float(stall_after_s)
+        self._clock = clock
+        self._times: deque[float] = deque()
+        self._last: float | None = None
+        self.count = 0
+
+    def tick(self) -> None:
+        now = self._clock()
+        self._times.append(now)
+        self._last = now
+        self.count += 1
+        self._prune(now)
+
+    def reset(self) -> None:
+        """Forget the events (a new session); ``count`` and the last time are kept."""
+        self._times.clear()
+
+    def _prune(self, now: float) -> None:
+        times = self._times
+        while times and now - times[0] > self.window_s:
+            times.popleft()
+
+    def silence_s(self) -> float | None:
+        """Seconds since the last event (None before the first one)."""
+        return None if self._last is None else max(0.0, self._clock() - self._last)
+
+    def stalled(self, since: float | None = None) -> bool:
+        """Silent for more than ``stall_after_s``. Before the first event: stalled once
+        ``stall_after_s`` has passed since ``since`` (e.g. the session start), if given."""
+        now = self._clock()
+        last = self._last
+        if since is not None and (last is None or since > last):
+            last = since
+        return last is not None and now - last > self.stall_after_s
+
+    def rate_hz(self) -> float:
+        now = self._clock()
+        self._prune(now)
+        times = self._times
+        if len(times) < 2 or self.stalled():
+            return 0.0
+        span = times[-1] - times[0]
+        mean_interval = span / (len(times) - 1)
+        span = max(span, now - times[0] - mean_interval)  # silence stretches the span
+        return (len(times) - 1) / span if span > 0 else 0.0
+
+
+def percentiles(
+    values: Iterable[float], ps: tuple[int, ...] = (50, 95, 99), *, scale: float = 1.0
+) -> dict[str, float | None]:
+    """``{"p50": …, "p95": …, "p99": …, "max": …}`` of ``values`` × ``scale``, rounded to
+    0.01 (linear interpolation between ranks, as numpy.percentile's default); every value
+    None when there is no data."""
+    data = sorted(float(v) * scale for v in values)
+    out: dict[str, float | None] = {f"p{p}": None for p in ps} | {"max": None}
+    if not data:
+        return out
+    for p in ps:
+        rank = (len(data) - 1) * p / 100
+        lo = math.floor(rank)
+        hi = min(lo + 1, len(data) - 1)
+        out[f"p{p}"] = round(data[lo] + (data[hi] - data[lo]) * (rank - lo), 2)
+    out["max"] = round(data[-1], 2)
+    return out
