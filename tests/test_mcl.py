@@ -296,10 +296,16 @@ def test_update_weights_then_resamples_only_when_ess_drops() -> None:
     assert mcl.status()["resamples"] == 1
 
 
-def test_step_tracks_a_moving_point_and_skips_scans_while_standing_still() -> None:
+@pytest.mark.parametrize("search", [False, True])
+def test_step_tracks_a_moving_point_and_skips_scans_while_standing_still(search: bool) -> None:
     sensor = _PointSensor(sigma=0.2)
     cfg = MCLConfig(
-        likelihood_power=1.0, particles=1000, seed=4, alphas=(0.05,) * 4, update_min_d=0.05
+        likelihood_power=1.0,
+        particles=1000,
+        seed=4,
+        alphas=(0.05,) * 4,
+        update_min_d=0.05,
+        still_roughening=(0.02, 0.02, 0.02) if search else (0.0, 0.0, 0.0),
     )
     mcl = MonteCarloLocalization(_room(), sensor, cfg)
     mcl.initialize_gaussian([-3.0, -3.0, 0.0], np.diag([0.09, 0.09, 0.01]))
@@ -311,12 +317,79 @@ def test_step_tracks_a_moving_point_and_skips_scans_while_standing_still() -> No
         est = mcl.step(odom, true[:2], np.zeros(2))
     assert math.hypot(est.x - true[0], est.y - true[1]) < 0.1
     calls = sensor.calls
-    for _ in range(5):
-        est = mcl.step(odom, true[:2], np.zeros(2))  # standing still
-    assert sensor.calls == calls
+    results = [mcl.cycle(odom, true[:2], np.zeros(2)) for _ in range(8)]  # standing still
+    searched = [r.weighted for r in results]
+    if search:  # weighted (roughened) while unconverged, never again once converged
+        assert all(r.searching == r.weighted for r in results)
+        assert searched[-1] is False and searched == sorted(searched, reverse=True)
+        assert mcl.is_converged() and mcl.status()["searches"] == sum(searched)
+    else:
+        assert not any(searched)
+    assert sensor.calls == calls + sum(searched)
     mcl.force_update()
-    mcl.step(odom, true[:2], np.zeros(2))
-    assert sensor.calls == calls + 1
+    assert mcl.cycle(odom, true[:2], np.zeros(2)).weighted
+    assert sensor.calls == calls + sum(searched) + 1
+
+
+def test_the_gate_weights_after_update_min_d_or_update_min_a_of_motion() -> None:
+    sensor = _PointSensor(sigma=0.3)
+    cfg = MCLConfig(
+        likelihood_power=1.0, particles=300, seed=6, update_min_d=0.1, update_min_a=0.3
+    )
+    mcl = MonteCarloLocalization(_room(), sensor, cfg)
+    mcl.initialize_gaussian([0.0, 0.0, 0.0], np.diag([0.01, 0.01, 0.01]))
+    odom = np.zeros(3)
+    weighted = []
+    for _ in range(10):  # 3 cm per scan: the first scan, then every fourth (0.12 m ≥ 0.1)
+        odom = odom + [0.03, 0.0, 0.0]
+        weighted.append(mcl.cycle(odom, odom[:2], np.zeros(2)).weighted)
+    assert weighted == [True, False, False, False, True, False, False, False, True, False]
+    turns = [mcl.cycle(odom + [0, 0, 0.16 * k], odom[:2], np.zeros(2)).weighted for k in (1, 2)]
+    assert turns == [False, True]  # 3 cm and 0.16 rad, then 0.32 rad ≥ update_min_a
+    assert [mcl.cycle(odom + [0, 0, a], odom[:2], np.zeros(2)).weighted for a in (0.4, 0.7)] == [
+        False,
+        True,
+    ]  # 0.08 then 0.38 rad since the last weighted (0.32)
+    assert mcl.status()["skipped_updates"] == weighted.count(False) + 2
+
+
+def test_the_published_estimate_is_the_weighted_or_the_resampled_set() -> None:
+    def run(estimate_from: str) -> tuple[object, MonteCarloLocalization]:
+        cfg = MCLConfig(
+            likelihood_power=1.0,
+            particles=500,
+            seed=7,
+            resample_threshold=1.0,
+            estimate_from=estimate_from,
+        )
+        mcl = MonteCarloLocalization(_room(), _PointSensor(sigma=0.1), cfg)
+        mcl.initialize_gaussian([0.0, 0.0, 0.0], np.diag([0.25, 0.25, 0.01]))
+        return mcl.cycle([0, 0, 0], np.array([0.3, 0.0]), np.zeros(2)), mcl
+
+    weighted, mcl_w = run("weighted")
+    resampled, mcl_r = run("resampled")
+    assert weighted.resampled and resampled.resampled  # type: ignore[attr-defined]
+    r, w = resampled.estimate, weighted.estimate  # type: ignore[attr-defined]
+    assert (r.x, r.y, r.yaw) == (mcl_r.estimate().x, mcl_r.estimate().y, mcl_r.estimate().yaw)
+    assert w.x != mcl_w.estimate().x and w.x == pytest.approx(mcl_w.estimate().x, abs=0.05)
+    with pytest.raises(ValueError):
+        MCLConfig(estimate_from="latest")
+
+
+def test_inject_replaces_the_lightest_particles_and_keeps_them_out_of_w_avg() -> None:
+    cfg = MCLConfig(likelihood_power=1.0, particles=200, seed=8, alpha_slow=0.05, alpha_fast=0.5)
+    mcl = MonteCarloLocalization(_room(), _PointSensor(sigma=0.2), cfg)
+    mcl.initialize_gaussian([0.0, 0.0, 0.0], np.diag([0.25, 0.25, 0.01]))
+    mcl.update(np.array([0.0, 0.0]), np.zeros(2))
+    lightest = int(np.argmin(mcl.weights))
+    mcl.inject(np.array([[2.0, 2.0, 4.0]] * 5))
+    assert np.sum(np.all(mcl.particles == [2.0, 2.0, 4.0 - 2 * math.pi], axis=1)) == 5
+    assert np.all(mcl.particles[lightest] == [2.0, 2.0, 4.0 - 2 * math.pi])
+    assert mcl.weights.sum() == pytest.approx(1.0) and mcl.status()["injected_particles"] == 5
+    assert mcl.log_w_slow is not None and mcl.log_w_fast is not None
+    assert math.isfinite(mcl.last_log_w_avg)
+    with pytest.raises(ValueError):
+        mcl.inject(np.full((3, 3), np.nan))
 
 
 def test_bad_inputs_are_counted_or_refused_not_crashes() -> None:

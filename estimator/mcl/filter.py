@@ -1,15 +1,20 @@
 """Monte Carlo Localization: the MCL loop with Augmented MCL and KLD-sampling.
 
-One cycle (docs/estimator-models.md §6.5 and §1.9–§1.10; Probabilistic Robotics Tables 8.2–8.4):
+:meth:`MonteCarloLocalization.cycle` is the one filter cycle every user runs (the bridge's
+service and replay through bridge/service/localizer.py, the acceptance tests, the figures);
+its policy is configuration (:class:`~estimator.mcl.config.MCLConfig`). Per measurement
+(docs/estimator-models.md §6.5 and §1.9–§1.10; Probabilistic Robotics Tables 8.2–8.4):
 1. predict — every particle through sample_motion_model_odometry with the odometry step;
-2. weight  — log-likelihoods from the sensor model, added to the log weights and
+2. gate    — weight only after enough motion (or the first time after an initialisation);
+   a robot standing still with an unconverged set roughens it and weights anyway;
+3. weight  — log-likelihoods from the sensor model, added to the log weights and
    normalised stably (any model with ``log_likelihood(particles, z, aux) -> (M,)``: the beam
    or likelihood-field model with (ranges, angles), a landmark model with (features, ids));
-3. resample — low-variance, only when the effective sample size falls below
+4. resample — low-variance, only when the effective sample size falls below
    ``resample_threshold · M`` (or when Augmented MCL wants random particles); with KLD on,
    the number of particles drawn adapts to the spread of the set.
 
-Deliberate choices (and where they differ from nav2_amcl, spec §2.4):
+Deliberate choices (and where they differ from nav2_amcl, docs/estimator.md):
 - the measurement gate is Euclidean distance / |Δyaw| since the last weighted scan (AMCL
   tests |Δx| and |Δy| separately); predict runs on every call, so the pose follows odometry;
 - w_slow, w_fast live in log space; they are *not* reset after an injection (AMCL resets
@@ -33,8 +38,9 @@ import numpy as np
 
 from ..motion.noise import angle_diff, wrap_angle
 from ..motion.odometry import sample_motion_model_odometry
+from .config import MCLConfig
 from .estimate import PoseEstimate, estimate_pose
-from .kld import AMCL_BIN_SIZE, bin_keys, kld_prefix_count
+from .kld import bin_keys, kld_prefix_count
 from .resampling import (
     effective_sample_size,
     log_mean_exp,
@@ -42,7 +48,14 @@ from .resampling import (
     normalize_log_weights,
 )
 
-__all__ = ["FreeSpaceMap", "MCLConfig", "MonteCarloLocalization", "SensorModel", "subsample_beams"]
+__all__ = [
+    "CycleResult",
+    "FreeSpaceMap",
+    "MCLConfig",
+    "MonteCarloLocalization",
+    "SensorModel",
+    "subsample_beams",
+]
 
 
 class SensorModel(Protocol):
@@ -63,64 +76,6 @@ class FreeSpaceMap(Protocol):
     def origin(self) -> tuple[float, float, float]: ...
 
     def free_cell_centers(self) -> np.ndarray: ...
-
-
-@dataclass(frozen=True)
-class MCLConfig:
-    """Every MCL setting, written once (defaults: nav2_amcl's where it has one, spec §2.1).
-
-    particles: set size without KLD (and the size after initialize_*). kld: adapt the size
-    between min_particles and max_particles (starts at max_particles); kld_err ε and kld_z =
-    z_{1−δ} (2.326 ⇒ δ = 0.01; nav2's pf_z 0.99 is a z of 0.99, see estimator.mcl.kld);
-    kld_bin_size (m, m, rad). alphas: odometry α1..α4 (book variances). max_beams: if > 0, MCL
-    first keeps that many beams, spread over the valid returns (0 = leave the choice to the
-    sensor model, e.g. BeamModel's own max_beams). resample_threshold: resample
-    when ESS < threshold · M (1.0 = every update). alpha_slow/alpha_fast: Augmented MCL
-    (0 = off; ROS suggests 0.001 / 0.1; 0.05 / 0.5 recovers from kidnapping in this project's
-    tests). update_min_d (m) / update_min_a (rad): weight a scan only after that much motion
-    since the last weighted one (0 = every scan after any motion). likelihood_power: tempering
-    exponent on p(z|x): 1 is the book's product over beams, which treats 60 neighbouring beams
-    as independent and is so peaked that one scan wipes out every hypothesis but a few (spec
-    §6.2). 0.03 — as if about two of 60 beams were independent — is what the acceptance runs
-    use (tracking, global localisation, kidnapping; docs/estimator.md). seed: for the generator
-    when none is passed.
-    """
-
-    particles: int = 2000
-    kld: bool = False
-    min_particles: int = 500
-    max_particles: int = 2000
-    kld_err: float = 0.05
-    kld_z: float = 2.326
-    kld_bin_size: tuple[float, float, float] = AMCL_BIN_SIZE
-    alphas: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.2)
-    max_beams: int = 0
-    resample_threshold: float = 0.5
-    alpha_slow: float = 0.0
-    alpha_fast: float = 0.0
-    update_min_d: float = 0.0
-    update_min_a: float = 0.0
-    likelihood_power: float = 0.03
-    motion_guards: bool = True
-    seed: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.particles < 1 or self.min_particles < 1 or self.max_particles < self.min_particles:
-            raise ValueError("need particles >= 1 and 1 <= min_particles <= max_particles")
-        if not 0.0 <= self.resample_threshold <= 1.0:
-            raise ValueError("resample_threshold must be in [0, 1]")
-        if not (0.0 <= self.alpha_slow <= 1.0 and 0.0 <= self.alpha_fast <= 1.0):
-            raise ValueError("alpha_slow and alpha_fast must be in [0, 1]")
-        if self.alpha_slow > 0 and self.alpha_fast <= self.alpha_slow:
-            raise ValueError("Augmented MCL needs 0 <= alpha_slow << alpha_fast")
-        if len(self.alphas) != 4 or min(self.alphas) < 0:
-            raise ValueError("alphas must be four values >= 0")
-        if self.kld_err <= 0 or self.likelihood_power <= 0 or self.max_beams < 0:
-            raise ValueError("kld_err and likelihood_power must be > 0, max_beams >= 0")
-
-    @property
-    def augmented(self) -> bool:
-        return self.alpha_slow > 0.0
 
 
 def subsample_beams(ranges: np.ndarray, max_beams: int) -> np.ndarray:
@@ -157,6 +112,24 @@ class _Counters:
     random_particles: int = 0
     rejected_inputs: int = 0
     degenerate_updates: int = 0
+    skipped_updates: int = 0  # the gate was closed: predicted only
+    searches: int = 0  # weighted without motion, unconverged (roughened first)
+    injected_particles: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CycleResult:
+    """What one :meth:`MonteCarloLocalization.cycle` did, and the estimate it gives.
+
+    log_w_avg: log of the average likelihood p(z|x) (tempered) of this measurement over the
+    particles drawn from the belief (the w_avg of Augmented MCL), NaN when not weighted.
+    """
+
+    estimate: PoseEstimate
+    weighted: bool
+    searching: bool
+    resampled: bool
+    log_w_avg: float
 
 
 class MonteCarloLocalization:
@@ -188,6 +161,7 @@ class MonteCarloLocalization:
         self._last_odom: np.ndarray | None = None
         self._odom_at_update: np.ndarray | None = None
         self._force_update = True
+        self._log_w_avg = math.nan  # of the last update
 
     # -- state -----------------------------------------------------------------------
     @property
@@ -295,8 +269,9 @@ class MonteCarloLocalization:
         if not np.any(np.isfinite(log_lik)):  # nothing explains the scan: keep the prior weights
             self.counters.degenerate_updates += 1
             return
+        self._log_w_avg = self._log_average_likelihood(log_lik)
         if self.config.augmented:
-            self._track_average(self._log_average_likelihood(log_lik))
+            self._track_average(self._log_w_avg)
         with np.errstate(divide="ignore"):
             log_w = np.log(self._weights) + log_lik
         normalize_log_weights(log_w, out=self._weights)
@@ -331,6 +306,46 @@ class MonteCarloLocalization:
                 math.log1p(-cfg.alpha_fast) + self._log_w_fast, math.log(cfg.alpha_fast) + log_w_avg
             )
         )
+
+    @property
+    def log_w_slow(self) -> float | None:
+        """Augmented MCL's long-term average likelihood, in log (None before the first update)."""
+        return self._log_w_slow
+
+    @property
+    def log_w_fast(self) -> float | None:
+        """Augmented MCL's short-term average likelihood, in log (None before the first update)."""
+        return self._log_w_fast
+
+    @property
+    def last_log_w_avg(self) -> float:
+        """log w_avg of the last weighted measurement (NaN before any)."""
+        return self._log_w_avg
+
+    def inject(self, poses: np.ndarray) -> None:
+        """Replace the lowest-weight particles by ``poses`` (K, 3) [x, y, yaw], each given the
+        set's mean weight (recovery: poses consistent with a scan, or uniform ones from
+        :meth:`random_poses`); they count as injected, so the next update's w_avg leaves them
+        out as it does the random particles of a resampling."""
+        if not self.initialized:
+            raise RuntimeError("initialise the filter first")
+        new = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        m = self._particles.shape[0]
+        if new.shape[0] == 0:
+            return
+        if new.shape[0] > m or not np.all(np.isfinite(new)):
+            raise ValueError(f"inject takes at most {m} finite poses")
+        idx = np.argsort(self._weights, kind="stable")[: new.shape[0]]
+        p = self._particles.copy()
+        p[idx] = new
+        p[idx, 2] = wrap_angle(p[idx, 2])
+        w = self._weights.copy()
+        w[idx] = 1.0 / m
+        injected = np.zeros(m, dtype=bool) if self._injected is None else self._injected.copy()
+        injected[idx] = True
+        self._particles, self._weights = np.ascontiguousarray(p), w / w.sum()
+        self._injected = injected
+        self.counters.injected_particles += new.shape[0]
 
     @property
     def random_particle_probability(self) -> float:
@@ -375,45 +390,98 @@ class MonteCarloLocalization:
         self.counters.resamples += 1
 
     # -- one cycle -------------------------------------------------------------------
-    def step(
+    def cycle(
         self, odom_pose: Sequence[float] | np.ndarray, ranges: np.ndarray, angles: np.ndarray
-    ) -> PoseEstimate:
-        """predict from the last odometry pose, weight (if moved enough), resample (if needed).
+    ) -> CycleResult:
+        """The one filter cycle for one measurement (module docstring; docs/estimator.md).
 
-        odom_pose: (3,) [x, y, yaw] odometry (odom frame) at the scan's time; ranges, angles:
-        the scan (see :meth:`update`). A non-finite odometry pose is counted and skipped.
-        Returns the estimate of the weighted set, before resampling.
+        1. predict: move the set by the odometry step since the previous call (none when
+           the odometry pose has not changed);
+        2. decide: weight when the first measurement after an initialisation (or
+           :meth:`force_update`), or when the robot moved ``update_min_d`` / turned
+           ``update_min_a`` since the last weighted one; when it has not moved at all and the
+           set is not converged, roughen the set by ``still_roughening`` and weight it anyway
+           (it searches instead of waiting for motion);
+        3. weight, take the estimate (``estimate_from`` "weighted"), resample when the ESS is
+           low (or Augmented MCL wants random particles), and for "resampled" take it now.
+
+        odom_pose: (3,) [x, y, yaw] odometry (odom frame) at the measurement's time; ranges,
+        angles: the measurement (see :meth:`update`). A non-finite odometry pose is counted
+        and the measurement skipped.
         """
+        if not self.initialized:
+            raise RuntimeError("initialise the filter first")
         odom = np.array(odom_pose, dtype=np.float64).reshape(3)  # a copy: callers reuse buffers
         if not np.all(np.isfinite(odom)):
             self.counters.rejected_inputs += 1
-            return self.estimate()
-        if self._last_odom is not None:
-            self.predict(self._last_odom, odom)
-        self._last_odom = odom
-        if not self._should_update(odom):
-            return self.estimate()
+            return CycleResult(self.estimate(), False, False, False, math.nan)
+        moved = self.predict_to(odom)
+        searching = False
+        if not self._gate_open(odom):
+            cfg = self.config
+            searching = not moved and cfg.searches_when_still and not self.is_converged()
+            if not searching:
+                self.counters.skipped_updates += 1
+                return CycleResult(self.estimate(), False, False, False, math.nan)
+            self.roughen(cfg.still_roughening)
+            self.counters.searches += 1
         self.update(ranges, angles)
         self._odom_at_update = odom
         self._force_update = False
-        # the weighted set is the posterior; resampling only adds noise (and random particles)
-        est = self.estimate()
-        if self.needs_resampling():
+        weighted_estimate = self.config.estimate_from == "weighted"
+        est = self.estimate() if weighted_estimate else None
+        resampled = self.needs_resampling()
+        if resampled:
             self.resample()
-        return est
+        return CycleResult(
+            est if est is not None else self.estimate(), True, searching, resampled, self._log_w_avg
+        )
 
-    def _should_update(self, odom: np.ndarray) -> bool:
+    def step(
+        self, odom_pose: Sequence[float] | np.ndarray, ranges: np.ndarray, angles: np.ndarray
+    ) -> PoseEstimate:
+        """:meth:`cycle`, returning only its estimate."""
+        return self.cycle(odom_pose, ranges, angles).estimate
+
+    def predict_to(self, odom_pose: Sequence[float] | np.ndarray) -> bool:
+        """Move the set by the odometry step from the previous pose given (to :meth:`cycle` or
+        here) to ``odom_pose`` (3,); whether the robot moved. The first call only records it;
+        a non-finite pose is counted and ignored. With a lidar that is down, calling this
+        alone follows odometry, and the spread grows with the motion model's noise."""
+        if not self.initialized:
+            raise RuntimeError("initialise the filter first")
+        odom = np.array(odom_pose, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(odom)):
+            self.counters.rejected_inputs += 1
+            return False
+        prev, self._last_odom = self._last_odom, odom
+        if prev is None or np.array_equal(prev, odom):
+            return False
+        self.predict(prev, odom)
+        return True
+
+    def _gate_open(self, odom: np.ndarray) -> bool:
         if self._force_update or self._odom_at_update is None:
             return True
         ref = self._odom_at_update
         moved = math.hypot(odom[0] - ref[0], odom[1] - ref[1])
         turned = abs(float(angle_diff(odom[2], ref[2])))
-        # a robot standing still is never re-weighted: the same scan again and again would
-        # collapse the set onto a few particles while no motion noise spreads it back
+        # a converged robot standing still is never re-weighted: the same scan again and
+        # again would collapse the set onto a few particles while no motion noise spreads it
         cfg = self.config
         return (moved > 0 and moved >= cfg.update_min_d) or (
             turned > 0 and turned >= cfg.update_min_a
         )
+
+    def is_converged(self) -> bool:
+        """Whether the whole set is tight (``converged_std``): weighted position spread, and
+        the circular spread of yaw, std = sqrt(-2 ln R) with R the mean resultant length."""
+        p, w = self._particles, self._weights
+        mx, my = float(w @ p[:, 0]), float(w @ p[:, 1])
+        var_xy = float(w @ ((p[:, 0] - mx) ** 2 + (p[:, 1] - my) ** 2))
+        r = math.hypot(float(w @ np.cos(p[:, 2])), float(w @ np.sin(p[:, 2])))
+        pos_std, yaw_std = self.config.converged_std
+        return var_xy < pos_std**2 and r > math.exp(-(yaw_std**2) / 2)
 
     def roughen(self, std: tuple[float, float, float]) -> None:
         """Jitter every particle by N(0, diag(std²)) [x m, y m, yaw rad] (roughening, Gordon,
@@ -448,4 +516,7 @@ class MonteCarloLocalization:
             "random_particles": c.random_particles,
             "rejected_inputs": c.rejected_inputs,
             "degenerate_updates": c.degenerate_updates,
+            "skipped_updates": c.skipped_updates,
+            "searches": c.searches,
+            "injected_particles": c.injected_particles,
         }
