@@ -1,6 +1,7 @@
 """LDS-01 (HLS-LFCD2): sans-I/O packet codec, revolution assembler and asyncio driver.
 
-Facts from docs/protocols/lds.md §1–§4. The sensor streams 42-byte packets at 230400 baud once it has
+Facts from docs/protocols/lds.md §1–§4 (every §N below is a section of that page). The
+sensor streams 42-byte packets at 230400 baud once it has
 received ``'b'`` (units built after Oct 2017 stream at power-up); ``'e'`` stops it.
 Sixty packets make one clockwise revolution of 360 one-degree readings.
 """
@@ -36,17 +37,17 @@ __all__ = [
 ]
 
 BAUDRATE = 230400
-CMD_START = b"b"  # §4.1: starts the motor and the stream
-CMD_STOP = b"e"  # §4.1: stops it
+CMD_START = b"b"  # §1: starts the motor and the stream
+CMD_STOP = b"e"  # §1: stops it
 SYNC = 0xFA
-INDEX_BASE = 0xA0  # packet n of a revolution carries index 0xA0 + n (§4.2)
+INDEX_BASE = 0xA0  # packet n of a revolution carries index 0xA0 + n (§2)
 PACKETS_PER_REVOLUTION = 60
 READINGS_PER_PACKET = 6
 READINGS_PER_REVOLUTION = PACKETS_PER_REVOLUTION * READINGS_PER_PACKET
 PACKET_SIZE = 42
-RANGE_MIN_M = 0.12  # §4.3 LaserScan fields
+RANGE_MIN_M = 0.12  # §3 LaserScan fields
 RANGE_MAX_M = 3.5
-NOMINAL_RPM = 300.0  # §4.1: 300 ± 10 rpm
+NOMINAL_RPM = 300.0  # §1: 300 ± 10 rpm
 WIRE_TIME_S = PACKET_SIZE * 10 / BAUDRATE  # 8N1: 10 bit times per byte, 1.82 ms a packet
 
 # sync, index, speed, then (intensity, range, reserved) x 6, then the two checksum bytes
@@ -57,7 +58,7 @@ _MODES = ("strict", "count", "off")
 
 
 def checksum_a(head: bytes | bytearray) -> int:
-    """Checksum variant (a) of §4.4 (UNCONFIRMED): (0xFF - sum of bytes 0..39) & 0xFF.
+    """Checksum variant (a) of §4 (UNCONFIRMED): (0xFF - sum of bytes 0..39) & 0xFF.
 
     The sensor is said to send it in both byte 40 and byte 41.
     """
@@ -65,7 +66,7 @@ def checksum_a(head: bytes | bytearray) -> int:
 
 
 def reading_angle_deg(k: int) -> int:
-    """ROS angle (degrees, counter-clockwise) of reading k of a revolution: 359 - k (§4.3)."""
+    """ROS angle (degrees, counter-clockwise) of reading k of a revolution: 359 - k (§3)."""
     return READINGS_PER_REVOLUTION - 1 - k
 
 
@@ -81,7 +82,7 @@ def _u16s(values: tuple[int, ...], what: str) -> tuple[int, ...]:
 
 @dataclass(frozen=True, slots=True)
 class LDS01Packet:
-    """One 42-byte packet (§4.2), little-endian::
+    """One 42-byte packet (§2), little-endian::
 
         0      1      2-3     4+6j       6+6j      8+6j       40    41
         0xFA   0xA0+n speed   intensity  range_mm  reserved   chk   chk     (j = 0..5)
@@ -162,7 +163,7 @@ class LDS01Counters:
 class LDS01Codec(ByteStreamCodec[LDS01Packet]):
     """Sans-I/O packet decoder: ``feed(bytes)``, then ``next()`` until it returns None.
 
-    Framing (§4.3): a packet starts with 0xFA followed by an index byte 0xA0..0xDB. Since
+    Framing (§3): a packet starts with 0xFA followed by an index byte 0xA0..0xDB. Since
     0xFA can also occur inside a packet, a candidate is confirmed by its checksum or, when
     that is not used, by the next packet's 0xFA right after it:
 
@@ -170,7 +171,7 @@ class LDS01Codec(ByteStreamCodec[LDS01Packet]):
       does not is taken, and counted, if the next byte is 0xFA (the stream is aligned),
       else it is treated as a false start and skipped.
     * ``"strict"``: only packets whose checksum matches; the rest are dropped and counted.
-    * ``"off"``: the checksum is ignored (as every ROBOTIS client does, §4.4); a packet is
+    * ``"off"``: the checksum is ignored (as every ROBOTIS client does, §4); a packet is
       taken when the next byte is 0xFA. Junk right after a packet costs that packet.
 
     Waiting for the next 0xFA delays a packet by at most one packet period (3.3 ms).
@@ -256,7 +257,7 @@ class LDS01Assembler:
     are counted; the revolution is still emitted. The first revolution after a (re)start is
     dropped unless it starts at packet 0.
 
-    Reading k = 6n + j goes to beam 359 - k (ROS angle (359 - k)°, §4.3). Timing: packet n
+    Reading k = 6n + j goes to beam 359 - k (ROS angle (359 - k)°, §3). Timing: packet n
     is assumed to leave the sensor right after its last reading (k = 6n + 5) and to take
     WIRE_TIME_S on the line, so each packet gives an estimate of the revolution's start;
     arrival delays are only ever positive, so the earliest estimate is kept.

@@ -1,6 +1,7 @@
 """LDS-02 (LDROBOT LD08): sans-I/O frame codec, revolution assembler and asyncio driver.
 
-Facts from docs/protocols/lds.md §5–§8. The sensor only transmits (115200 baud, no commands): 47-byte
+Facts from docs/protocols/lds.md §5–§8 (every §N below is a section of that page). The sensor
+only transmits (115200 baud, no commands): 47-byte
 frames of 12 points, about 6 revolutions per second, clockwise. The driver turns them into
 the points and the 360-beam :class:`~drivers.scan.Scan` the ROBOTIS ld08 driver would give.
 """
@@ -35,15 +36,15 @@ __all__ = [
 
 BAUDRATE = 115200
 HEADER = 0x54
-VER_LEN = 0x2C  # low 5 bits: 12 points (§5.2)
+VER_LEN = 0x2C  # low 5 bits: 12 points (§6)
 VER_LEN_ALT = VER_LEN | (0x07 << 5)  # 0xEC, also accepted by the ld08 parser
 POINTS_PER_FRAME = 12
 FRAME_SIZE = 47
-SAMPLE_RATE_HZ = 2300.0  # §5.1: sampling fixed at 2.3 kHz
-RANGE_MIN_M = 0.16  # §5.1 specification
+SAMPLE_RATE_HZ = 2300.0  # §5: sampling fixed at 2.3 kHz
+RANGE_MIN_M = 0.16  # §5 specification
 RANGE_MAX_M = 8.0
 WIRE_TIME_S = FRAME_SIZE * 10 / BAUDRATE  # 8N1, 4.08 ms a frame
-# §5.4: the ld08 transform from the measuring optics to the centre of rotation (mm)
+# §8: the ld08 transform from the measuring optics to the centre of rotation (mm)
 LD08_OFFSET_X_MM = 5.9
 LD08_OFFSET_Y_MM = -20.14
 LD08_SLOPE = 0.11923
@@ -53,7 +54,7 @@ _LAYOUT = struct.Struct("<BBHH" + "HB" * POINTS_PER_FRAME + "HHB")
 
 
 def _crc8_table(poly: int = 0x4D) -> tuple[int, ...]:
-    """MSB-first CRC-8 table, no reflection (§5.3): it starts 0x00, 0x4D, 0x9A, 0xD7, 0x79."""
+    """MSB-first CRC-8 table, no reflection (§7): it starts 0x00, 0x4D, 0x9A, 0xD7, 0x79."""
     table = []
     for byte in range(256):
         crc = byte
@@ -67,7 +68,7 @@ CRC8_TABLE = _crc8_table()
 
 
 def crc8(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
-    """CRC-8 of §5.3 (poly 0x4D, init 0, no final XOR); crc8(b"123456789") == 0xC3."""
+    """CRC-8 of §7 (poly 0x4D, init 0, no final XOR); crc8(b"123456789") == 0xC3."""
     table = CRC8_TABLE
     for b in data:
         crc = table[crc ^ b]
@@ -77,7 +78,7 @@ def crc8(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
 def point_angles_deg(start_angle: int, end_angle: int) -> np.ndarray:
     """(12,) raw device angles of a frame's points, degrees clockwise, as the ld08 driver does.
 
-    §5.4: step = ((end + 36000 - start) % 36000) // 11 / 100 — the division by 11 is an
+    §8: step = ((end + 36000 - start) % 36000) // 11 / 100 — the division by 11 is an
     integer one, made before the division by 100 — and point i is start + i·step, wrapped
     at 360. (The ld08 LaserScan path uses start + 11·step for the last point too; only its
     per-frame copy overwrites it with the end angle, so the scan never sees that.)
@@ -96,7 +97,7 @@ def _point_angles(start_angle: int, end_angle: int) -> list[float]:
 def to_rotation_centre(
     raw_angle_deg: np.ndarray, distance_mm: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The ld08 transform (§5.4): raw (angle clockwise, distance) → (ROS angle deg, range mm).
+    """The ld08 transform (§8): raw (angle clockwise, distance) → (ROS angle deg, range mm).
 
     The optics measure along a line offset from the centre of rotation: the point lies at
     x = d + 5.9, y = 0.11923·d - 20.14 (mm) in the rotating frame. The result is mirrored
@@ -125,11 +126,11 @@ def _check_fields(values: tuple[int, ...], limit: int, what: str) -> tuple[int, 
 
 @dataclass(frozen=True, slots=True)
 class LDS02Frame:
-    """One 47-byte frame (§5.2), packed little-endian::
+    """One 47-byte frame (§6), packed little-endian::
 
     0     1       2-3     4-5          6+3i       8+3i        42-43      44-45   46
     0x54  0x2C    speed   start_angle  distance   confidence  end_angle  time    CRC8
-                  deg/s   0.01 deg     mm u16     u8          0.01 deg   ms      (§5.3)
+                  deg/s   0.01 deg     mm u16     u8          0.01 deg   ms      (§7)
                                        (i = 0..11)
     """
 
@@ -170,7 +171,7 @@ class LDS02Frame:
 
     @property
     def plausible(self) -> bool:
-        """The ld08 sanity check (§5.4): the frame spans no more than 1.5× what 12 samples
+        """The ld08 sanity check (§8): the frame spans no more than 1.5× what 12 samples
         at this speed cover. Its angle arithmetic is integer degrees."""
         span = (self.end_angle // 100 - self.start_angle // 100 + 360) % 360
         return span <= self.speed * POINTS_PER_FRAME / SAMPLE_RATE_HZ * 1.5
@@ -210,7 +211,7 @@ def encode_frame(
 class LDS02Counters:
     frames: int = 0  # accepted
     crc_errors: int = 0
-    implausible_frames: int = 0  # rejected by the sanity check (§5.4)
+    implausible_frames: int = 0  # rejected by the sanity check (§8)
     garbage_bytes: int = 0  # skipped while searching for a header
     overflows: int = 0  # bytes discarded because the input buffer was full
 
@@ -218,7 +219,7 @@ class LDS02Counters:
 class LDS02Codec(ByteStreamCodec[LDS02Frame]):
     """Sans-I/O frame decoder: ``feed(bytes)``, then ``next()`` until it returns None.
 
-    As the ld08 parser (§5.4): search for 0x54 followed by 0x2C or 0xEC; on a CRC mismatch
+    As the ld08 parser (§8): search for 0x54 followed by 0x2C or 0xEC; on a CRC mismatch
     skip those two header bytes and search again (a real frame may start inside); a frame
     with a good CRC but an implausible angle span is consumed and counted.
     """
@@ -273,7 +274,7 @@ class LDS02AssemblerCounters:
 class LDS02Assembler:
     """Frames (with arrival times) → :class:`Scan` revolutions with their raw points.
 
-    A revolution ends where the raw angle jumps back by more than 350° (§5.4), or when
+    A revolution ends where the raw angle jumps back by more than 350° (§8), or when
     more than a revolution's time passed between frames. The first revolution after a
     (re)start is dropped unless it starts within the first frame's span of 0°.
 
@@ -326,7 +327,7 @@ class LDS02Assembler:
                 out += self._close()
         lo = 0
         for i, angle in enumerate(a):
-            if angle - prev < -350.0:  # the angle jumped back: a revolution ended (§5.4)
+            if angle - prev < -350.0:  # the angle jumped back: a revolution ended (§8)
                 if i > lo:
                     self._append(frame, a, times, lo, i)
                 out += self._close()

@@ -1,7 +1,8 @@
 """A DYNAMIXEL Protocol 2.0 slave engine that behaves as Dynamixel2Arduino's ``Slave`` does.
 
-The OpenCR firmware answers the host through this library (docs/protocols/opencr.md §2), so an
-emulator of the board copies its rules rather than those of a real DYNAMIXEL motor:
+The OpenCR firmware answers the host through this library (docs/protocols/opencr.md §2; a bare
+§N in this module is a section of that page), so an emulator of the board copies its rules
+rather than those of a real DYNAMIXEL motor:
 
 - only Ping, Read and Write to the slave's own ID are answered; broadcast, other IDs,
   status packets and every other instruction get no reply at all;
@@ -62,11 +63,11 @@ ERR_DATA_LENGTH = 5
 ERR_DATA_LIMIT = 6
 ERR_ACCESS = 7
 
-# Dynamixel2Arduino config.h for the OpenCR: DEFAULT_DXL_BUF_LENGTH = 253 * 32 + 11 (§2.2).
+# Dynamixel2Arduino config.h for the OpenCR: DEFAULT_DXL_BUF_LENGTH = 253 * 32 + 11 (§2).
 D2A_BUFFER_LENGTH = 253 * 32 + 11
 _STATUS_OVERHEAD = 11  # header, ID, LEN, INST, ERR, CRC: a Read may ask the buffer less this
 
-# Library built-in items (§2.2): registered by the Slave before the firmware adds its own.
+# Library built-in items (§2): registered by the Slave before the firmware adds its own.
 ID_ADDRESS = 7
 PROTOCOL_VERSION = 2
 
@@ -148,7 +149,8 @@ class ItemTable:
 class PacketStream:
     """The receive side of an emulated device: the shared codec plus the byte-gap rule.
 
-    The real device drops a half-received packet after a 1.5 ms gap between bytes (§1.1),
+    The real device drops a half-received packet after a 1.5 ms gap between bytes
+    (docs/protocols/dynamixel.md §1),
     which is what lets it resynchronise after garbage that looked like a long header. A PTY
     on a loaded host can stall longer between the chunks of one write, so the emulator
     waits ``byte_gap_s`` (10 ms): still far below the SDK's ~34 ms timeout, so a client's
@@ -185,7 +187,7 @@ class SlaveCounters:
     packets: int = 0
     replies: int = 0
     other_id: int = 0  # addressed to another device: ignored
-    broadcast: int = 0  # refused without a reply (§2.2)
+    broadcast: int = 0  # refused without a reply (§2)
     unsupported: int = 0  # instructions other than Ping, Read, Write: no reply
     malformed: int = 0  # Read without 4 parameters, Write without data, Read too long
     status_packets: int = 0  # INST 0x55 received: ignored
@@ -238,7 +240,7 @@ class DxlSlave:
         return replies
 
     def handle(self, packet: Packet) -> bytes | None:
-        """Answer one decoded packet (or not, as §2.2 says)."""
+        """Answer one decoded packet (or not, as §2 says)."""
         c = self.counters
         c.packets += 1
         if packet.is_status:
@@ -267,7 +269,8 @@ class DxlSlave:
         return reply
 
     def _ping(self) -> bytes:
-        # Model number LSB, MSB, then firmware version (§1.8, §2.2), from the items
+        # Model number LSB, MSB, then firmware version (docs/protocols/dynamixel.md §8; §2),
+        # from the items
         # themselves: a write to address 0 or 6 is accepted and shows up here.
         return encode_status(
             self.id, 0, self.table.get("model_number") + self.table.get("firmware_version")

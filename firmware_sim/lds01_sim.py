@@ -254,7 +254,7 @@ class LDS01Sim(PacedLidarSim):
         n, dt = self._packet, self._reading_dt
         k = lds01.READINGS_PER_PACKET * n + np.arange(lds01.READINGS_PER_PACKET)
         times = self._rev_start + k * dt
-        angles = np.radians(lds01.READINGS_PER_REVOLUTION - 1 - k)  # §4.3: ROS angle 359 - k
+        angles = np.radians(lds01.READINGS_PER_REVOLUTION - 1 - k)  # lds.md §3: ROS angle 359 - k
         z_star = self._cast(times, angles, lds01.RANGE_MAX_M + 1.0)
         z = self.noise.apply(
             z_star, self.rng, range_min=lds01.RANGE_MIN_M, range_max=lds01.RANGE_MAX_M

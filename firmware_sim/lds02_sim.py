@@ -1,11 +1,12 @@
-"""Byte-level LDS-02 (LDROBOT LD08) emulator on a PTY (docs/protocols/lds.md §5–§8).
+"""Byte-level LDS-02 (LDROBOT LD08) emulator on a PTY (docs/protocols/lds.md §5–§8;
+bare §N below are its sections).
 
 Transmit-only, as the real sensor: from power-up it streams 47-byte frames of 12 points
 at 115200 baud, sampling at 2.3 kHz while turning clockwise at about 6 revolutions per
 second. A frame is written when its last point has been sampled plus the frame's time on
 the line.
 
-The geometry is the one the ld08 driver's transform undoes (§5.4): the optics measure
+The geometry is the one the ld08 driver's transform undoes (§8): the optics measure
 along a line that misses the centre of rotation — in the rotating frame the point at raw
 distance d lies at (d + 5.9, 0.11923·d − 20.14) mm. So each point is ray-cast from that
 offset origin along that direction, and the raw distance is the hit's x-extent along the
@@ -39,7 +40,7 @@ class LDS02Sim(PacedLidarSim):
 
     ``step_centideg``: the angle between points in 0.01° (94 → 0.94° per point at 2.3 kHz,
     i.e. 2162°/s, 6.0 Hz). The frame span (11 steps) is then a whole number of 0.01°, so
-    the ld08 integer division (§5.4) reproduces the sampled angles exactly.
+    the ld08 integer division (§8) reproduces the sampled angles exactly.
     """
 
     def __init__(
@@ -73,7 +74,7 @@ class LDS02Sim(PacedLidarSim):
         self._start_stream()
 
     def _on_data(self, data: bytes) -> None:
-        self.ignored_bytes += len(data)  # §5.1: the LD08 takes no commands
+        self.ignored_bytes += len(data)  # §5: the LD08 takes no commands
 
     def _anchor(self, now: float) -> None:
         self._start_angle = int(self.rng.integers(0, 36000))
@@ -99,7 +100,7 @@ class LDS02Sim(PacedLidarSim):
         in_range = (centre_mm >= lds02.RANGE_MIN_M * 1000) & (centre_mm <= lds02.RANGE_MAX_M * 1000)
         d_mm = np.where(in_range & (kind != MAX), d_mm, 0.0).astype(np.int64)
         conf = lds02_confidence(np.where(d_mm > 0, centre_mm / 1000.0, 0.0), self.rng)
-        stamp_ms = int((times[-1] - self._power_on_t) * 1000.0) & 0xFFFF  # wrap UNCONFIRMED (§7)
+        stamp_ms = int((times[-1] - self._power_on_t) * 1000.0) & 0xFFFF  # wrap UNCONFIRMED (§6)
         frame = lds02.encode_frame(
             self.speed_deg_s, start, d_mm.tolist(), conf.tolist(), end, stamp_ms
         )

@@ -1,8 +1,8 @@
 """The OpenCR board running the TurtleBot3 ROS 2 firmware, byte for byte on a PTY.
 
 What the host sees (docs/protocols/opencr.md): DYNAMIXEL ID 200, model 0x5000, firmware 5, the
-Dynamixel2Arduino slave rules (firmware_sim.dxl_slave) over the §2.3 control table, and
-the firmware's reactions (§2.5, §2.6):
+Dynamixel2Arduino slave rules (firmware_sim.dxl_slave) over the §3 control table, and
+the firmware's reactions (§5, §6; bare §N are sections of docs/protocols/opencr.md):
 
 - write callbacks: cmd_vel linear x (150) and angular z (170) are clamped to the model's
   firmware limits; torque (149) is sync-written to motor address 64; profile acceleration
@@ -59,11 +59,11 @@ __all__ = [
 
 CONTROL_PERIOD_S = 0.020  # FW INTERVAL_MS_TO_CONTROL_MOTOR / ..._UPDATE_CONTROL_ITEM: 20 ms
 HEARTBEAT_TIMEOUT_S = 0.500  # FW HEARTBEAT_TIMEOUT_MS
-VELOCITY_CONSTANT = 1263.632956882  # FW: m/s of wheel rim -> 0.229 rpm units (§2.5)
+VELOCITY_CONSTANT = 1263.632956882  # FW: m/s of wheel rim -> 0.229 rpm units (§5)
 GOAL_VELOCITY_LIMIT = 337  # FW LIMIT_X_MAX_VELOCITY
 _WHEELS = (LEFT_ID, RIGHT_ID)
 _GRAVITY = 9.80665
-# Earth's field in tesla (the firmware's magnetic unit is presumably tesla, §7.4), world
+# Earth's field in tesla (the firmware's magnetic unit is presumably tesla, §8), world
 # frame x east, y north, z up: 20 µT horizontal pointing north, 45 µT downward.
 _MAG_NORTH_T, _MAG_DOWN_T = 20e-6, 45e-6
 
@@ -81,7 +81,7 @@ class Battery:
 
     @staticmethod
     def percentage(voltage: float) -> float:
-        """FW: 10.5 V -> 0 %, 12.3 V -> 100 %, linearly (§2.3)."""
+        """FW: 10.5 V -> 0 %, 12.3 V -> 100 %, linearly (§3)."""
         return (voltage - 10.5) / (12.3 - 10.5) * 100.0
 
 
@@ -204,7 +204,7 @@ class OpenCRSim:
             self.device.write(out)
 
     def _on_write(self, item: SlaveItem, old: bytes) -> int:
-        """The firmware's write callback (§2.5), once per item a Write updated."""
+        """The firmware's write callback (§5), once per item a Write updated."""
         name = item.name
         if name == "model_information":
             return ERR_ACCESS
@@ -234,7 +234,7 @@ class OpenCRSim:
         return 0
 
     def _update_connection(self, now: float) -> None:
-        """FW update_connection_state_with_ros2_node (§2.6)."""
+        """FW update_connection_state_with_ros2_node (§6)."""
         if self._pre_state != self.ros2_connected:
             self._pre_state = (
                 self.ros2_connected
@@ -304,7 +304,7 @@ class OpenCRSim:
                     f"present_velocity_{side}",
                     int.from_bytes(velocities[id], "little", signed=True),
                 )
-            if id in currents:  # the motor's int16, sign-extended (§2.3)
+            if id in currents:  # the motor's int16, sign-extended (§3)
                 self.set(
                     f"present_current_{side}", int.from_bytes(currents[id], "little", signed=True)
                 )

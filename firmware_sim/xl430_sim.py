@@ -82,12 +82,13 @@ __all__ = [
 ]
 
 # Firmware version reported by the emulated motors: recent X430 firmware (>= 45 has Fast
-# Sync Read, §1.9). The version in shipped TurtleBot3 motors is UNCONFIRMED.
+# Sync Read, docs/protocols/dynamixel.md §9). The version in shipped TurtleBot3 motors is
+# UNCONFIRMED.
 FIRMWARE_VERSION = 46
 # Profile Acceleration unit 214.577 rev/min² in Goal Velocity units (0.229 rpm) per second.
 _ACCEL_UNIT = 214.577 / 60 / VELOCITY_UNIT_RPM
-_XL430_MODES = (1, 3, 4, 16)  # velocity, position, extended position, PWM (EM-INC)
-_XM430_MODES = (0, 1, 3, 4, 5, 16)  # + current, current-based position (UNCONFIRMED, §7.5)
+_XL430_MODES = (1, 3, 4, 16)  # velocity, position, extended position, PWM (xl430.md §4)
+_XM430_MODES = (0, 1, 3, 4, 5, 16)  # + current, current-based position (UNCONFIRMED, xl430.md §4)
 _INT32 = 1 << 32
 TURTLEBOT3_VELOCITY_LIMIT = 337  # see WheelMotors
 _FORMATS = {"u8": "B", "i8": "b", "bool": "B", "u16": "H", "i16": "h", "u32": "I", "i32": "i"}
@@ -218,7 +219,7 @@ class XL430Sim:
             old_mode = self.get("operating_mode")
             self.memory[address:end] = data
             if self.get("operating_mode") != old_mode:
-                # EM-INC operating_mode: a mode change resets the profile and Goal PWM.
+                # docs/protocols/xl430.md §4: a mode change resets the profile and Goal PWM.
                 self.set("profile_acceleration", 0)
                 self.set("profile_velocity", 0)
                 self.set("goal_pwm", self.get("pwm_limit"))
@@ -278,7 +279,7 @@ class XL430Sim:
         return encode_status(self.id, error, data)
 
     def _answers(self, inst: int) -> bool:
-        # Status Return Level (§1.7): 0 ping only, 1 ping + reads, 2 everything.
+        # Status Return Level (docs/protocols/dynamixel.md §7): 0 ping only, 1 + reads, 2 all.
         level = self.get("status_return_level")
         reads = (
             Instruction.READ,
@@ -465,19 +466,20 @@ class MotorBus:
                 k += 5 + length
             return []
         if inst == Instruction.PING:
-            # Every motor answers a broadcast ping, in ID order (§1.7).
+            # Every motor answers a broadcast ping, in ID order (dynamixel.md §7).
             return [
                 encode_status(m.id, 0, m.read(0, 2)[1] + m.read(6, 1)[1]) for m in self._by_id()
             ]
         for m in self._by_id():
-            m.handle(packet)  # other broadcasts run silently (§1.7)
+            m.handle(packet)  # other broadcasts run silently (dynamixel.md §7)
         return []
 
 
 class MotorBusPort:
     """A byte-level port onto a :class:`MotorBus`: wire bytes in, decoded replies out.
 
-    The OpenCR talks to its motors through one of these (its Serial3 at 1 Mbps, §2.5), so
+    The OpenCR talks to its motors through one of these (its Serial3 at 1 Mbps,
+    docs/protocols/opencr.md §5), so
     its commands travel as real Protocol 2.0 packets through the shared codec.
     """
 

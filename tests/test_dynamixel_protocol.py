@@ -193,7 +193,7 @@ def test_stuffing_pattern_may_start_at_the_err_byte() -> None:
 
 
 def test_unstuffed_parameters_are_accepted() -> None:
-    # The Python SDK sends FF FF FD unstuffed with LEN/CRC over the unstuffed bytes (§4 there).
+    # The Python SDK sends FF FF FD unstuffed with LEN/CRC over the unstuffed bytes (same §4).
     params = h("74 00 FF FF FD 00")
     wire = dxl.encode_packet(1, Instruction.WRITE, params, stuff=False)
     assert wire == h("FF FF FD 00 01 09 00 03") + params + wire[-2:]
@@ -372,7 +372,7 @@ def test_round_trip_encode_decode(id: int, instruction: int, params: bytes) -> N
         params = b"\x00"
     wire = dxl.encode_packet(id, instruction, params)
     if instruction == Instruction.STATUS and id == dxl.BROADCAST_ID:
-        # a status from 0xFE is a Fast Sync Read reply, which is never stuffed (dynamixel.md §4)
+        # a Fast Sync Read reply (from 0xFE) is never stuffed: docs/protocols/dynamixel.md §4
         wire = dxl.encode_packet(id, instruction, params, stuff=False)
     assert dxl.decode_packet(wire) == Packet(id, instruction, params)
 

@@ -52,7 +52,7 @@ def test_packet_layout_and_checksum_variant_a() -> None:
     assert len(raw) == PACKET_SIZE and raw[0] == 0xFA and raw[1] == 0xA5
     assert raw[2:4] == (3012).to_bytes(2, "little")
     assert raw[4:10] == bytes.fromhex("0700 6400 0100")  # intensity, range, reserved of reading 0
-    # §4.4 (a): both bytes are the one's complement of the byte sum of bytes 0..39
+    # §4 (a): both bytes are the one's complement of the byte sum of bytes 0..39
     assert raw[40] == raw[41] == (~sum(raw[:40])) & 0xFF == checksum_a(raw)
     p = LDS01Packet(
         5, 3012, (7, 8, 9, 10, 11, 65535), (100, 200, 300, 400, 500, 3500), (1, 2, 3, 4, 5, 6)
@@ -129,7 +129,7 @@ def test_checksum_modes() -> None:
 def test_count_mode_takes_a_wrong_checksum_only_when_the_stream_stays_aligned() -> None:
     pk = revolution_bytes()
     other = bytearray(pk[3])
-    other[40:42] = b"\x12\x34"  # e.g. a unit using another checksum (§4.4 variant b)
+    other[40:42] = b"\x12\x34"  # e.g. a unit using another checksum (§4 variant b)
     codec = LDS01Codec("count")
     assert [p.index for p in decode_all(codec, pk[2] + bytes(other) + pk[4])] == [2, 3, 4]
     assert codec.counters.checksum_errors == 1

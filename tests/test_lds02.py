@@ -46,13 +46,13 @@ def frames_from(
 
 # -- CRC, layout, angles ----------------------------------------------------------------------
 def test_crc8_is_poly_0x4d_msb_first() -> None:
-    assert CRC8_TABLE[:5] == (0x00, 0x4D, 0x9A, 0xD7, 0x79)  # §5.3
+    assert CRC8_TABLE[:5] == (0x00, 0x4D, 0x9A, 0xD7, 0x79)  # §7
     assert crc8(b"123456789") == 0xC3
     assert crc8(b"") == 0
 
 
 def test_emanual_example_fields_and_integer_division_of_the_angle_step() -> None:
-    # §5.2: speed 68 08, start AB 7E, end BE 82, timestamp 3A 1A, points 1, 2 and 12
+    # §6: speed 68 08, start AB 7E, end BE 82, timestamp 3A 1A, points 1, 2 and 12
     distances = [0xE0, 0xDC] + [0xC0] * 9 + [0xB0]
     conf = [0xE4, 0xE2] + [0xE0] * 9 + [0xEA]
     raw = encode_frame(0x0868, 0x7EAB, distances, conf, 0x82BE, 0x1A3A)

@@ -61,7 +61,8 @@ def test_gaps_are_exactly_the_unregistered_bytes_of_the_spec() -> None:
 
 
 def test_registration_order_starts_with_the_library_items() -> None:
-    # Dynamixel2Arduino's Slave registers these before the firmware adds its own (§2.2).
+    # Dynamixel2Arduino's Slave registers these before the firmware's own items
+    # (docs/protocols/opencr.md §2).
     assert [i.name for i in OPENCR_TABLE[:4]] == [
         "model_number",
         "firmware_version",
@@ -226,5 +227,5 @@ def test_velocity_units() -> None:
     assert raw_to_rad_s(100) == pytest.approx(2.398, abs=1e-3)
     assert rad_s_to_raw(raw_to_rad_s(100) + 1e-6) == 100
     assert rad_s_to_raw(-raw_to_rad_s(100) - 1e-6) == -100  # toward zero
-    # firmware factor (§2.5): 1 m/s at r = 0.033 -> 1263.63 units
+    # firmware factor (docs/protocols/opencr.md §5): 1 m/s at r = 0.033 -> 1263.63 units
     assert 1 / 0.033 / unit == pytest.approx(1263.632956882, rel=1e-4)

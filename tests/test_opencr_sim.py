@@ -75,7 +75,7 @@ def read_items(board: OpenCRSim, start: int = 10, length: int = 172) -> dict[str
 
 
 def cmd_vel(v: float, w: float) -> bytes:
-    # §2.4 step 6: six int32, x100, truncated toward zero
+    # §4 step 6: six int32, x100, truncated toward zero
     return P.write(200, 150, struct.pack("<6i", int(v * 100), 0, 0, 0, 0, int(w * 100)))
 
 
@@ -85,7 +85,7 @@ def test_ping_and_write_replies_are_the_computed_vectors() -> None:
     assert board.feed(bytes.fromhex("FF FF FD 00 C8 03 00 01 3B FA")) == bytes.fromhex(
         "FF FF FD 00 C8 07 00 55 00 00 50 05 4C B7"
     )
-    # §2.4 step 5: heartbeat value 5, and the empty status of §2.2
+    # §4 step 5: heartbeat value 5, and the empty status of §2
     assert board.feed(bytes.fromhex("FF FF FD 00 C8 06 00 03 13 00 05 2C 27")) == bytes.fromhex(
         "FF FF FD 00 C8 04 00 55 00 19 2D"
     )
@@ -133,7 +133,7 @@ def test_read_is_zero_filled_and_copies_only_wholly_inside_items() -> None:
     assert request(board, P.read(200, 1, 2)).data == b"\x00\x00"  # type: ignore[union-attr]
     assert request(board, P.read(200, 42, 2)).data == b"\x00\x00"  # type: ignore[union-attr]
     assert request(board, P.read(200, 42, 4)).data == (1200).to_bytes(4, "little")  # type: ignore[union-attr]
-    # beyond the table: still ERR 0 and the exact length (§2.2)
+    # beyond the table: still ERR 0 and the exact length (§2)
     reply = request(board, P.read(200, 1000, 300))
     assert reply is not None and reply.error == 0 and reply.data == bytes(300)
     assert request(board, P.read(200, 0, 8097)) is None  # more than the D2A buffer holds
@@ -161,7 +161,8 @@ def test_writes_update_only_wholly_covered_items_and_accept_unstuffed_params() -
     # a span covering 19 fully and 20..21 (LEDs) fully, starting mid-gap at 17
     assert request(board, P.write(200, 17, b"\x09\x00\x07\x01\x01")).error == 0  # type: ignore[union-attr]
     assert board.get("heartbeat") == 7 and board.get("device_status") == 0
-    # FF FF FD inside the data, sent unstuffed as the Python SDK does (§1.4), read back stuffed
+    # FF FF FD inside the data, sent unstuffed as the Python SDK does
+    # (docs/protocols/dynamixel.md §4), read back stuffed
     pattern = b"\xff\xff\xfd\x00"
     wire = P.encode_packet(
         200, P.Instruction.WRITE, (154).to_bytes(2, "little") + pattern, stuff=False
@@ -176,7 +177,7 @@ def test_firmware_callbacks() -> None:
     # model information is refused with ERR 7 and keeps its value
     assert request(board, P.write(200, 2, (3).to_bytes(4, "little"))).error == 7  # type: ignore[union-attr]
     assert board.get("model_information") == 1
-    # ID >= 0xFD: ERR 4, old ID kept; a valid new ID takes effect at once (§2.2)
+    # ID >= 0xFD: ERR 4, old ID kept; a valid new ID takes effect at once (§2)
     assert request(board, P.write(200, 7, b"\xfd")).error == 4  # type: ignore[union-attr]
     assert request(board, P.ping(200)) is not None
     assert request(board, P.write(200, 7, b"\x05")).id == 5  # type: ignore[union-attr]
@@ -187,7 +188,7 @@ def test_firmware_callbacks() -> None:
     assert board.sounds == [2]
     assert request(board, P.write(200, 59, b"\x01")).error == 0  # type: ignore[union-attr]
     assert board.imu_calibrations == 1 and board.get("imu_re_calibration") is False
-    # cmd_vel is clamped to the firmware limits (§2.5: Burger 0.2108 m/s, 2.635 rad/s)
+    # cmd_vel is clamped to the firmware limits (§5: Burger 0.2108 m/s, 2.635 rad/s)
     assert request(board, cmd_vel(1.0, -9.0)) is not None
     v, w = board.cmd_velocity
     assert v == pytest.approx(0.2108, abs=1e-4) and w == pytest.approx(-2.635, abs=1e-3)

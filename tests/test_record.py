@@ -258,7 +258,7 @@ def _recorded_poses(bag: Path, with_stamps: bool = False) -> np.ndarray:
 @pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_sim_record_then_replay_reproduces_the_online_poses(tmp_path: Path) -> None:
-    """Issue 7 §6: `tb3-bridge sim --record`, then `replay` on the recording: with the sim's
+    """`tb3-bridge sim --record`, then `replay` on the recording: with the sim's
     seed the very same poses (the odometry the service used per scan is in the bag); with
     another seed, the same trajectory within the filter's own spread."""
     from bridge.offline.replay import ReplayOptions, replay_log

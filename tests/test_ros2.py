@@ -103,7 +103,7 @@ def test_quaternion_round_trip(yaw: float) -> None:
 
 def test_pose_with_covariance_stamped_layout_and_bytes() -> None:
     raw = encode_pose_with_covariance_stamped(STAMP, 1.0, 2.0, 0.5, COV)
-    assert len(raw) == 364 and raw[:4] == b"\x00\x01\x00\x00"  # §0.7, §3
+    assert len(raw) == 364 and raw[:4] == b"\x00\x01\x00\x00"  # §3
     msg = TS.deserialize_cdr(raw, "geometry_msgs/msg/PoseWithCovarianceStamped")
     assert msg.header.frame_id == "map" and (
         msg.header.stamp.sec,

@@ -125,7 +125,8 @@ async def test_ping_returns_model_0x5000_and_firmware_5(opencr: EmulatedRobot) -
     model, result, error, raw, after, broadcast, other = await with_sdk(link, job)
     assert (model, result, error) == (0x5000, sdk.COMM_SUCCESS, 0)
     assert raw == (0x5000, 5) and after == (0x5000, 5)
-    assert broadcast == {} and other is None  # no broadcast ping answer, no other IDs (§2.2)
+    # no broadcast ping answer, no other IDs (docs/protocols/opencr.md §2)
+    assert broadcast == {} and other is None
 
 
 async def test_reading_10_to_181_returns_a_consistent_table(opencr: EmulatedRobot) -> None:

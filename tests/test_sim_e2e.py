@@ -1,4 +1,4 @@
-"""Issue 5 §5 end to end: ``python -m firmware_sim`` and ``tb3-bridge run`` as two processes
+"""End to end: ``python -m firmware_sim`` and ``tb3-bridge run`` as two processes
 (the same bytes a real robot would send, over PTYs), and a plain Zenoh client on 127.0.0.1.
 
 The emulated lidar senses the built-in TurtleBot3 World *map* (``--world MAP.yaml``), the map

@@ -36,7 +36,7 @@ async def emulated(tmp_path: Path, **config: Any) -> AsyncIterator[EmulatedRobot
 
 def test_wheel_goal_matches_the_firmware_conversion() -> None:
     burger = MODELS["burger"]
-    # §2.5: m/s × 1263.632956882, truncated; no sign flip for the right wheel
+    # docs/protocols/opencr.md §5: m/s × 1263.632956882, truncated; no sign flip for the right wheel
     assert wheel_goal_raw(0.1, 0.0, burger, 265) == (126, 126)
     assert wheel_goal_raw(-0.1, 0.0, burger, 265) == (-126, -126)
     left, right = wheel_goal_raw(0.0, 1.0, burger, 265)

@@ -1,5 +1,6 @@
 """The wheel-motor emulator: an XL430's write checks (docs/protocols/xl430.md §6), the bus
-instructions (§1.5, §1.7, §1.9), velocity mode and drive-mode reversal on the robot."""
+instructions (docs/protocols/dynamixel.md §5, §7, §9), velocity mode and drive-mode
+reversal on the robot."""
 
 from __future__ import annotations
 

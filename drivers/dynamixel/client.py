@@ -1,9 +1,11 @@
 """Asyncio DYNAMIXEL Protocol 2.0 client over a serial port (drivers.serial_io.SerialLink).
 
 One request is in flight per port (an ``asyncio.Lock``): flush stale input, send, collect the
-status packets of the addressed IDs until the SDK's packet timeout (docs/protocols/dynamixel.md §10) runs out, retry
+status packets of the addressed IDs until the SDK's packet timeout (§10) runs out, retry
 on silence or a broken reply. A device that answers with an error status raises
 :class:`StatusError` at once (it heard us; resending would not help).
+
+Section numbers (§N) are those of docs/protocols/dynamixel.md.
 """
 
 from __future__ import annotations
@@ -23,21 +25,21 @@ __all__ = ["ClientCounters", "DynamixelClient", "PingInfo", "packet_timeout_s"]
 
 log = logging.getLogger(__name__)
 
-LATENCY_TIMER_MS = 16.0  # SDK port handler LATENCY_TIMER (docs/protocols/dynamixel.md §10)
+LATENCY_TIMER_MS = 16.0  # SDK port handler LATENCY_TIMER (§10)
 _CLOSE_WAIT_S = 2.0
 
 
 def packet_timeout_s(
     expected_bytes: int, baudrate: int, latency_timer_ms: float = LATENCY_TIMER_MS
 ) -> float:
-    """The SDK's packet timeout (docs/protocols/dynamixel.md §10): 10 bit times per byte + 2 latency timers + 2 ms."""
+    """The SDK's packet timeout (§10): 10 bit times per byte + 2 latency timers + 2 ms."""
     byte_time_ms = 10_000.0 / baudrate
     return (byte_time_ms * expected_bytes + 2.0 * latency_timer_ms + 2.0) / 1000.0
 
 
 @dataclass(frozen=True, slots=True)
 class PingInfo:
-    """A ping reply (docs/protocols/dynamixel.md §8)."""
+    """A ping reply (§8)."""
 
     model_number: int
     firmware_version: int
@@ -148,14 +150,14 @@ class DynamixelClient:
 
     # -- requests -----------------------------------------------------------------------------
     async def ping(self, id: int) -> PingInfo:
-        """Ping one device: its model number and firmware version (docs/protocols/dynamixel.md §8)."""
+        """Ping one device: its model number and firmware version (§8)."""
         _unicast(id, "ping (use broadcast_ping)")
         reply = (await self._request(dxl.ping(id), [id], {id: 3}, 11))[id]
         data = reply.data
         return PingInfo(data[0] | (data[1] << 8), data[2])
 
     async def broadcast_ping(self) -> dict[int, PingInfo]:
-        """Ping every device on the bus; ``{}`` if none answers (docs/protocols/dynamixel.md §7)."""
+        """Ping every device on the bus; ``{}`` if none answers (§7)."""
         # SDK broadcastPing: 14-byte replies from up to 252 IDs, + 3 ms per ID + 16 ms.
         timeout = (14 * dxl.MAX_ID * 10_000.0 / self.baudrate + 3.0 * dxl.MAX_ID + 16.0) / 1000
         attempt = _Attempt(range(dxl.MAX_ID + 1), dict.fromkeys(range(dxl.MAX_ID + 1), 3))
@@ -176,14 +178,14 @@ class DynamixelClient:
         return reply[id].data
 
     async def write(self, id: int, address: int, data: bytes) -> None:
-        """Write ``data`` at ``address``; to BROADCAST_ID it is sent without waiting (§1.7)."""
+        """Write ``data`` at ``address``; to BROADCAST_ID it is sent without waiting (§7)."""
         if id == BROADCAST_ID:
             await self._send_only(dxl.write(id, address, data))
             return
         await self._request(dxl.write(id, address, data), [id], {id: 0}, 11)
 
     async def sync_read(self, address: int, length: int, ids: Iterable[int]) -> dict[int, bytes]:
-        """Sync Read: one status packet per ID, in request order (docs/protocols/dynamixel.md §9)."""
+        """Sync Read: one status packet per ID, in request order (§9)."""
         ids = list(ids)
         wire = dxl.sync_read(address, length, ids)
         # SDK syncReadTx budgets (11 + length) bytes per device.
@@ -195,7 +197,7 @@ class DynamixelClient:
     async def fast_sync_read(
         self, address: int, length: int, ids: Iterable[int]
     ) -> dict[int, bytes]:
-        """Fast Sync Read: one packet from 0xFE with every device's data (docs/protocols/dynamixel.md §9)."""
+        """Fast Sync Read: one packet from 0xFE with every device's data (§9)."""
         ids = list(ids)
         wire = dxl.fast_sync_read(address, length, ids)
         async with self._lock:
@@ -225,7 +227,7 @@ class DynamixelClient:
         return {id: replies[id].data for id in lengths}
 
     async def sync_write(self, address: int, length: int, data_by_id: Mapping[int, bytes]) -> None:
-        """Sync Write (broadcast): no device replies (docs/protocols/dynamixel.md §7)."""
+        """Sync Write (broadcast): no device replies (§7)."""
         await self._send_only(dxl.sync_write(address, length, data_by_id))
 
     async def bulk_write(self, requests: Iterable[tuple[int, int, bytes]]) -> None:
@@ -308,7 +310,7 @@ class DynamixelClient:
             self.counters.unexpected_replies += 1
             return
         want = attempt.lengths[packet.id] if attempt.lengths is not None else None
-        # An error status may carry no data (docs/protocols/dynamixel.md §6: Read outside the table); let it through
+        # An error status may carry no data (§6: Read outside the table); let it through
         # so the caller gets the StatusError.
         if want is not None and len(packet.data) != want and not packet.error & 0x7F:
             self.counters.bad_replies += 1
@@ -325,7 +327,7 @@ class DynamixelClient:
         if error & 0x7F:
             self.counters.status_errors += 1
             raise StatusError(error, id=id)
-        # Alert only: the instruction was processed and the data is valid (docs/protocols/dynamixel.md §6); the
+        # Alert only: the instruction was processed and the data is valid (§6); the
         # hardware fault is for the caller to inspect at address 70.
         self.counters.hardware_alerts += 1
         log.warning("%s: device %d reports a hardware alert (see address 70)", self.port, id)

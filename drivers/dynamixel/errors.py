@@ -3,7 +3,8 @@
 - :class:`ProtocolError`: the device (or the wire) sent something we cannot use. Recoverable;
   decoders count these instead of raising where they can.
 - :class:`DeviceTimeoutError`: nobody answered in time.
-- :class:`StatusError`: the device answered, and its status ERR byte reports a failure (docs/protocols/dynamixel.md §6).
+- :class:`StatusError`: the device answered, and its status ERR byte reports a failure
+  (docs/protocols/dynamixel.md §6).
 
 Being called wrongly (an ID out of range, data of the wrong size) is a ``ValueError``, not one of
 these. Port problems (missing, busy, permission) are ``drivers.serial_io`` errors, passed through.
@@ -20,7 +21,7 @@ __all__ = [
     "StatusError",
 ]
 
-# Spec §1.6: bit 7 of the status ERR byte is the hardware Alert; bits 6-0 are the error number.
+# The ERR byte (docs/protocols/dynamixel.md §6): bit 7 is the hardware Alert, bits 6-0 the error.
 ALERT_BIT = 0x80
 STATUS_ERROR_NAMES: dict[int, str] = {
     1: "Result Fail",

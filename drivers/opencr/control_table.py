@@ -1,7 +1,8 @@
 """The OpenCR control table of the TurtleBot3 ROS 2 firmware (V221004R1, FIRMWARE_VER 5).
 
 Typed data for docs/protocols/opencr.md §3, shared by the driver (decoding the 20 Hz block read of
-10..181) and the emulator (serving reads and writes exactly as the firmware does, §2.2).
+10..181) and the emulator (serving reads and writes exactly as the firmware does, §2).
+A bare §N in this module is a section of docs/protocols/opencr.md.
 Sans-I/O: nothing here touches a port.
 
 Every item holds its raw wire value; ``scale`` and ``unit`` say how that value maps to a
@@ -48,11 +49,11 @@ __all__ = [
 # docs/protocols/opencr.md §1: the firmware's DYNAMIXEL slave identity.
 OPENCR_ID = 200
 OPENCR_MODEL_NUMBER = 0x5000
-OPENCR_FIRMWARE_VERSION = 5  # FW-H FIRMWARE_VER; the older noetic firmware reported 4
+OPENCR_FIRMWARE_VERSION = 5  # the firmware's FIRMWARE_VER; the older noetic firmware reported 4
 
 # XL430/XM430 velocity unit (docs/protocols/xl430.md §7), used by present_velocity_left/right too:
 # 0.229 rpm, in rad/s as the OpenCR firmware and turtlebot3_node compute it (0.229 × 2π/60).
-# SDK-MODEL's unit table gives 0.0239691227, 0.05 % smaller; the robot's own software wins.
+# The DYNAMIXEL SDK's unit table gives 0.0239691227, 0.05 % smaller; the robot's own software wins.
 VELOCITY_UNIT_RPM = 0.229
 VELOCITY_UNIT_RAD_S = VELOCITY_UNIT_RPM * 2 * math.pi / 60
 
@@ -80,7 +81,7 @@ class ControlItem:
     """One registered control-table item: where it lives, its C type, and its units.
 
     ``access`` is the host's view ('R' or 'RW'); the OpenCR firmware itself blocks almost
-    no writes (docs/protocols/opencr.md §2), the XL430 does (EEPROM while torque is on, read-only items).
+    no writes (§2), the XL430 does (EEPROM while torque is on, read-only items).
     """
 
     name: str
@@ -154,8 +155,8 @@ _i = ControlItem.of
 def _opencr_table() -> tuple[ControlItem, ...]:
     # Registration order: Dynamixel2Arduino's Slave registers its built-in items first
     # (model number, firmware version, ID, protocol version; docs/protocols/opencr.md §2), then the
-    # firmware adds its own. That the firmware adds them in address order, as §2.3 lists
-    # them, is UNCONFIRMED; only write callbacks of one Write depend on it (§2.2).
+    # firmware adds its own. That the firmware adds them in address order, as §3 lists
+    # them, is UNCONFIRMED; only write callbacks of one Write depend on it (§2).
     items = [
         _i("model_number", 0, "u16", "R"),
         _i("firmware_version", 6, "u8", "R"),
@@ -166,7 +167,7 @@ def _opencr_table() -> tuple[ControlItem, ...]:
         _i("debug_mode", 14, "bool", "RW"),
         _i("connect_ros2", 15, "bool", "R"),
         _i("connect_manipulator", 16, "bool", "R"),
-        _i("device_status", 18, "i8", "R"),  # 0 running, -1 motors not connected [FW-DIAG]
+        _i("device_status", 18, "i8", "R"),  # 0 running, -1 motors not connected (FW)
         _i("heartbeat", 19, "u8", "RW"),
     ]
     items += [_i(f"led_{n}", 19 + n, "bool", "RW") for n in range(1, 5)]
@@ -175,7 +176,7 @@ def _opencr_table() -> tuple[ControlItem, ...]:
         _i("button_2", 27, "bool", "R"),
         _i("bumper_1", 28, "bool", "R"),
         _i("bumper_2", 29, "bool", "R"),
-        # The firmware registers illumination as u16 (2 bytes); the node declares 4 (§2.3).
+        # The firmware registers illumination as u16 (2 bytes); the node declares 4 (§3).
         _i("illumination", 30, "u16", "R"),
         _i("ir", 34, "u32", "R"),
         _i("sonar", 38, "f32", "R", "cm"),
@@ -187,7 +188,7 @@ def _opencr_table() -> tuple[ControlItem, ...]:
     for base, group, unit in (
         (60, "angular_velocity", "rad/s"),
         (72, "linear_acceleration", "m/s^2"),
-        (84, "magnetic", ""),  # ADC × 15e-8, unit UNCONFIRMED (§7.4)
+        (84, "magnetic", ""),  # ADC × 15e-8, unit UNCONFIRMED (§8)
     ):
         items += [
             _i(f"imu_{group}_{axis}", base + 4 * k, "f32", "R", unit)
@@ -259,7 +260,7 @@ def decode_block(
 ) -> dict[str, ItemValue]:
     """Every item lying wholly inside ``data`` read from ``start``, by name.
 
-    Partly covered items are left out, as the firmware leaves them out of a read (§2.2).
+    Partly covered items are left out, as the firmware leaves them out of a read (§2).
     """
     end = start + len(data)
     return {

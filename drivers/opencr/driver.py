@@ -1,13 +1,14 @@
 """Asyncio driver of the OpenCR board with the TurtleBot3 ROS 2 firmware.
 
-It does what turtlebot3_node does on the wire (docs/protocols/opencr.md §4), all unicast to ID 200:
+It does what turtlebot3_node does on the wire (docs/protocols/opencr.md §4; every §N in
+this module is a section of that page), all unicast to ID 200:
 
 - connection check: one Read of 0..9 (model number, model information, firmware version)
   → :class:`WrongDeviceError` unless 0x5000, :class:`FirmwareMismatchError` unless 5;
 - every 50 ms (20 Hz): Read 10..181 (172 bytes) → one :class:`OpenCRSample` with
   encoders, wheel odometry, IMU, battery, buttons, bumpers, torque;
 - every 100 ms (10 Hz): Write heartbeat counter at 19 (the firmware zeroes cmd_vel after
-  500 ms without it, §2.6);
+  500 ms without it, §6);
 - cmd_vel: Write 150 (``cmd_velocity_linear_x`` .. ``cmd_velocity_angular_z``), 24 bytes = int32 × 6 [int(v·100), 0, 0, 0, 0, int(w·100)],
   truncated toward zero, whenever the commanded value (clamped, 0.5 s deadman) changes, and
   again after every heartbeat: the firmware ignores cmd_vel while its ROS link is down (before
@@ -66,8 +67,8 @@ __all__ = [
     "quaternion_yaw",
 ]
 
-READ_PERIOD_S = 0.05  # turtlebot3_node: control table read every 50 ms (§2.4)
-HEARTBEAT_PERIOD_S = 0.1  # turtlebot3_node: heartbeat every 100 ms (§2.4)
+READ_PERIOD_S = 0.05  # turtlebot3_node: control table read every 50 ms (§4)
+HEARTBEAT_PERIOD_S = 0.1  # turtlebot3_node: heartbeat every 100 ms (§4)
 _NOT_TB3_ROS2 = "this is not an OpenCR with the TurtleBot3 ROS 2 firmware"
 IDENTITY_START = OPENCR_ITEMS["model_number"].address  # 0..9: model, model info, firmware
 IDENTITY_LENGTH = READ_BLOCK_START - IDENTITY_START
@@ -117,7 +118,7 @@ class BatterySample:
 
     @property
     def present(self) -> bool:
-        return self.voltage_v > 7.0  # turtlebot3_node's battery "present" test (§2.7)
+        return self.voltage_v > 7.0  # turtlebot3_node's battery "present" test (§7)
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,7 +210,7 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
         await self._write_item("motor_torque_enable", bool(on))
 
     async def play_sound(self, n: int) -> None:
-        """Play melody n: 0 off, 1 on, 2 low battery, 3 error, 4 button 1, 5 button 2 (§2.3)."""
+        """Play melody n: 0 off, 1 on, 2 low battery, 3 error, 4 button 1, 5 button 2 (§3)."""
         if not 0 <= n <= 5:
             raise ValueError(f"sound must be 0..5, got {n}")
         await self._write_item("sound", n)
@@ -275,7 +276,7 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
         await client.write(OPENCR_ID, CMD_VEL_START, encode_cmd_vel(0.0, 0.0))
 
     async def _send_heartbeat(self, client: DynamixelClientAPI) -> None:
-        # §2.4 step 5: a uint8 counter that starts at 0 and wraps; any change feeds the watchdog.
+        # §4 step 5: a uint8 counter that starts at 0 and wraps; any change feeds the watchdog.
         beat = HEARTBEAT.encode(self._heartbeat)
         ok, _ = await self._call(client.write(OPENCR_ID, HEARTBEAT.address, beat))
         self._heartbeat = (self._heartbeat + 1) & 0xFF

@@ -1,11 +1,12 @@
 """Control tables of the TurtleBot3 wheel motors: XL430-W250 (Burger), XM430-W210 (Waffle).
 
-docs/protocols/xl430.md §5, Protocol 2.0. Both motors share one layout; the XM430 adds Current Limit
+docs/protocols/xl430.md §5. Both motors share one layout; the XM430 adds Current Limit
 (38) and Goal Current (102), and its address 126 is Present Current where the XL430 has
-Present Load. ``XL430_DEFAULTS`` / ``XM430_DEFAULTS`` hold the factory values the spec gives
+Present Load. ``XL430_DEFAULTS`` / ``XM430_DEFAULTS`` hold the factory values the e-Manual gives
 (an emulator starts from them); items without a documented default are left out (read 0).
 
-Unit conversions (§3): 1 velocity unit = 0.229 rpm; 4096 position ticks per revolution.
+Unit conversions (docs/protocols/xl430.md §7): 1 velocity unit = 0.229 rpm; 4096 position
+ticks per revolution.
 """
 
 from __future__ import annotations
@@ -42,14 +43,14 @@ XM430_MODEL_NUMBER = 1030  # XM430-W210, 0x0406
 LEFT_ID = 1
 RIGHT_ID = 2
 OPERATING_MODE_VELOCITY = 1
-DRIVE_MODE_REVERSE = 0x01  # bit 0 inverts direction, Present Position included (EM-INC)
+DRIVE_MODE_REVERSE = 0x01  # bit 0 inverts direction, Present Position included (xl430.md §4)
 
 TICKS_PER_REV = 4096
 
 # Addresses 0..63 are EEPROM: writable only while Torque Enable is 0 (ERR 7 otherwise).
 EEPROM_END = 64
 
-# EM-INC baudrate_2: baud code (address 8) -> bits per second.
+# docs/protocols/xl430.md §3: baud code (address 8) -> bits per second.
 BAUD_RATES: dict[int, int] = {
     0: 9600,
     1: 57600,

@@ -4,7 +4,7 @@ Left motor ID 1, right motor ID 2, both XL430-W250 (Burger) or XM430-W210 (Waffl
 velocity mode. The right wheel's sign lives in the motor, not in software: TurtleBot3's
 setup tool sets the right motor's Drive Mode bit 0 (reverse), which inverts Goal Velocity
 *and* Present Position/Velocity, so a positive value means "forward" on both wheels, as
-the OpenCR firmware assumes (§2.5: no sign flip). This driver checks that setup on every
+the OpenCR firmware assumes (no sign flip). This driver checks that setup on every
 connection and, with ``configure=True`` (default), applies it as the setup tool does
 (torque off, Operating Mode 1, Drive Mode reverse bit on the right motor only, written
 only when different since these are EEPROM items). With ``configure=False`` it leaves the
@@ -79,7 +79,8 @@ class XL430Sample:
 def wheel_goal_raw(v: float, w: float, model: TB3Model, limit_raw: int) -> tuple[int, int]:
     """Goal Velocity units (0.229 rpm) of the left and right wheel for body (v, w).
 
-    As the OpenCR firmware computes it (§2.5): left = v − w·L/2, right = v + w·L/2 (m/s),
+    As the OpenCR firmware computes it (docs/protocols/opencr.md §5): left = v − w·L/2,
+    right = v + w·L/2 (m/s),
     ÷ r → rad/s → units, truncated toward zero. A wheel faster than ``limit_raw`` (the
     motor's Velocity Limit, beyond which it refuses the goal) slows both wheels by the same
     factor, so the robot keeps the commanded curvature instead of swerving.
@@ -181,7 +182,8 @@ class XL430Driver(DynamixelWheelSource[XL430Sample]):
             )  # drive mode (10), operating mode (11)
             want_drive = (state[0] & ~DRIVE_MODE_REVERSE) | (DRIVE_MODE_REVERSE if reverse else 0)
             if self.configure and (state[0] != want_drive or state[1] != OPERATING_MODE_VELOCITY):
-                await client.write(id, torque.address, b"\x00")  # EEPROM needs torque off (§3)
+                # EEPROM needs torque off (docs/protocols/xl430.md §6)
+                await client.write(id, torque.address, b"\x00")
                 await client.write(id, drive_mode.address, bytes((want_drive,)))
                 await client.write(id, mode.address, bytes((OPERATING_MODE_VELOCITY,)))
                 state = await client.read(id, drive_mode.address, 2)

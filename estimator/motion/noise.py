@@ -2,7 +2,7 @@
 
 The book writes ``sample(b²)`` for a zero-mean draw of variance b² and ``prob(a, b²)`` for
 the zero-mean normal density of variance b² at a. Every model in this package passes a
-*variance* to these functions (the published book's parameterisation, §1.1 (a)); the
+*variance* to these functions (the published book's parameterisation, §1.1); the
 diff-drive and car samplers can be switched to the older "α gives the standard deviation"
 form explicitly.
 """
