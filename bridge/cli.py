@@ -214,6 +214,44 @@ def _estimator_options(p: argparse.ArgumentParser, *, initial_default: str) -> N
     )
 
 
+def _view_options(p: argparse.ArgumentParser, *, web_default: str, replay: bool = False) -> None:
+    """The live views (README.md "Live view", "Foxglove")."""
+    v = p.add_argument_group("live views (README.md: Live view, Foxglove)")
+    v.add_argument(
+        "--view",
+        metavar="[HOST:]PORT|off",
+        nargs="?",
+        const="127.0.0.1:8080",
+        dest="view.web",
+        help=f"serve the live web page; --view alone: 127.0.0.1:8080 (default: {web_default})",
+    )
+    if not replay:
+        v.add_argument(
+            "--view-teleop",
+            action="store_const",
+            const=True,
+            dest="view.teleop",
+            help="let the page drive the robot (NS/cmd_vel: arrow keys, WASD, buttons; "
+            "in sim this means --drive zenoh)",
+        )
+    v.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        nargs="?",
+        const="127.0.0.1:8765",
+        dest="view.foxglove",
+        help="a Foxglove WebSocket server (docs/foxglove-layout.json); alone: 127.0.0.1:8765",
+    )
+    if replay:
+        v.add_argument(
+            "--speed",
+            metavar="X",
+            type=float,
+            dest="view.speed",
+            help="play the log at X times real time (default: 1 with --view, else as fast as possible)",
+        )
+
+
 def _sim_parser(sub: Any) -> None:
     p = sub.add_parser(
         "sim",
@@ -293,6 +331,7 @@ def _sim_parser(sub: Any) -> None:
         + ")",
     )
     _estimator_options(p, initial_default="the emulated robot's start pose")
+    _view_options(p, web_default="127.0.0.1:8080")
     _common_options(p)
 
 
@@ -372,6 +411,7 @@ def _run_parser(sub: Any) -> None:
         help="fuse the OpenCR IMU's yaw rate into odometry",
     )
     _estimator_options(p, initial_default="global localization until NS/initialpose")
+    _view_options(p, web_default="off")
     _common_options(p)
 
 
@@ -394,6 +434,7 @@ def _replay_parser(sub: Any) -> argparse.ArgumentParser:
         help="write stamp,x,y,yaw per scan",
     )
     _estimator_options(p, initial_default="global localization")
+    _view_options(p, web_default="off", replay=True)
     p.add_argument(
         "--config",
         metavar="FILE.toml",

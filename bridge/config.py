@@ -38,8 +38,10 @@ __all__ = [
     "ReplaySettings",
     "Ros2Settings",
     "SimSettings",
+    "ViewSettings",
     "ZenohSettings",
     "load_config",
+    "parse_endpoint",
     "parse_initial_pose",
     "parse_pose",
     "validate_namespace",
@@ -195,6 +197,45 @@ class RecordSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class ViewSettings:
+    """The live views (docs in README.md, "Live view" and "Foxglove")."""
+
+    # "[HOST:]PORT" or "off"; None: the command's default (sim 127.0.0.1:8080, run/replay off)
+    web: str | None = None
+    teleop: bool = False  # the page may send NS/cmd_vel (arrow keys, WASD, buttons)
+    foxglove: str | None = None  # "[HOST:]PORT" of a Foxglove WebSocket server; None: none
+    # replay pacing, × real time; None: real time with a web view, else as fast as possible
+    speed: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.web is not None and self.web != "off":
+            parse_endpoint(self.web, 8080)
+        if self.foxglove is not None and self.foxglove != "off":
+            parse_endpoint(self.foxglove, 8765)
+        if self.speed is not None and not (math.isfinite(self.speed) and 0 < self.speed <= 1000):
+            raise ConfigError(f"view.speed must be in (0, 1000], not {self.speed}")
+
+
+def parse_endpoint(text: str, default_port: int) -> tuple[str, int]:
+    """``PORT``, ``HOST:PORT``, ``HOST`` or ``[IPv6]:PORT`` → (host, port); host 127.0.0.1 when
+    not given (loopback: a view is open to whoever reaches the port)."""
+    host, port_text = "127.0.0.1", str(default_port)
+    text = text.strip()
+    if text.startswith("["):
+        inner, _, rest = text[1:].partition("]")
+        host, port_text = inner, rest.removeprefix(":") or port_text
+    elif text.isdigit():
+        port_text = text
+    elif text.count(":") == 1:
+        host, port_text = text.split(":")
+    elif text:
+        host = text
+    if not host or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
+        raise ConfigError(f"{text!r} is not [HOST:]PORT")
+    return host, int(port_text)
+
+
+@dataclass(frozen=True, slots=True)
 class BridgeConfig:
     command: str = "sim"
     namespace: str = "tb3"  # first chunk(s) of every Zenoh key (README, "Zenoh keys and payloads")
@@ -207,6 +248,7 @@ class BridgeConfig:
     sim: SimSettings = field(default_factory=SimSettings)
     replay: ReplaySettings = field(default_factory=ReplaySettings)
     record: RecordSettings = field(default_factory=RecordSettings)
+    view: ViewSettings = field(default_factory=ViewSettings)
     # passed to estimator.mcl.MCLConfig / estimator.sensors.BeamModelParams as keyword
     # arguments (TOML sections [mcl] and [beam_model]); their defaults live there
     mcl: dict[str, Any] = field(default_factory=dict)
@@ -245,6 +287,7 @@ SECTIONS: dict[str, type] = {
     "sim": SimSettings,
     "replay": ReplaySettings,
     "record": RecordSettings,
+    "view": ViewSettings,
 }
 
 
