@@ -43,3 +43,65 @@ def test_clear_errors(tmp_path: Path) -> None:
         read_log(empty)
     with pytest.raises(LogError, match="no topic /nope"):
         read_log(ACES / "aces.orig.bag", scan_topic="/nope")
+
+
+# -- corrupt logs (found by benchmarks/fuzz_all.py): a LogError, never another exception -------
+_FLASER = "FLASER 3 1.0 1.1 1.2 0.0 0.0 0.0 0.0 0.0 0.0 {t} host {t}\n"
+
+
+def test_a_corrupt_or_truncated_gzip_carmen_log_is_a_log_error(tmp_path: Path) -> None:
+    packed = gzip.compress(("".join(_FLASER.format(t=i) for i in range(50))).encode())
+    for name, data in (
+        ("truncated.log.gz", packed[: len(packed) // 2]),  # EOFError inside gzip
+        ("flipped.log.gz", packed[:12] + bytes(b ^ 0x55 for b in packed[12:40]) + packed[40:]),
+    ):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(LogError, match="cannot read CARMEN log"):
+            read_log(tmp_path / name)
+
+
+def test_carmen_lines_without_beams_are_skipped_and_scans_come_in_time_order(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "run.log"
+    path.write_text(
+        "FLASER 0 0.0 0.0 0.0 0.0 0.0 0.0 1.0 host 1.0\n"  # no beams: was a ZeroDivisionError
+        + "FLASER 1 2.0 0.0 0.0 0.0 0.0 0.0 0.0 nan host 1.0\n"
+        + "".join(_FLASER.format(t=t) for t in (3.0, 1.0, 2.0))
+    )
+    log = read_log(path)
+    assert [s.stamp for s in log.scans] == [1.0, 2.0, 3.0]
+    assert log.scan_poses is not None and log.scan_poses.shape == (3, 3)
+
+
+def test_a_bag_whose_data_is_corrupt_behind_a_good_index_is_a_log_error(tmp_path: Path) -> None:
+    from bridge.logs.record import Recorder
+    from drivers.samples import OdometrySample
+    from drivers.scan import Scan
+
+    bag = tmp_path / "bag"
+    with Recorder(bag) as rec:
+        for k in range(3):
+            rec.write_odometry(OdometrySample(100.0 + k, 0.1 * k, 0.0, 0.0, 0.1, 0.0))
+            ranges = np.full(36, 1.5, dtype=np.float32)
+            rec.write_scan(
+                Scan.from_revolution(
+                    stamp=100.0 + k, rpm=300.0, ranges=ranges, intensities=ranges,
+                    angle_min=0.0, angle_increment=0.1, range_min=0.1, range_max=3.5,
+                )
+            )  # fmt: skip
+    assert len(read_log(bag).scans) == 3
+    (mcap,) = bag.glob("*.mcap")
+    data = bytearray(mcap.read_bytes())
+    pos = 8  # after the magic: records of opcode (1 byte) and length (u64 LE), MCAP spec
+    while data[pos] != 0x06:  # the first Chunk
+        pos += 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
+    # Chunk: start, end time, uncompressed size (u64), CRC (u32), compression (string), records
+    at = pos + 9 + 28
+    at += 4 + int.from_bytes(data[at : at + 4], "little") + 8
+    while data[at] != 0x05:  # the first Message inside it
+        at += 9 + int.from_bytes(data[at + 1 : at + 9], "little")
+    data[at + 1 : at + 9] = (1 << 40).to_bytes(8, "little")  # the summary still points here
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(LogError, match="corrupt bag"):
+        read_log(bag)

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import gzip
 import math
-from collections.abc import Iterable
+import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -141,6 +142,20 @@ def _open_reader(p: Path):  # type: ignore[no-untyped-def]
     return reader
 
 
+def _messages(reader: Any, p: Path, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
+    """``reader.messages``, with a corrupt file's errors (rosbags and sqlite raise several
+    unrelated types while iterating, found by benchmarks/fuzz_all.py) as LogError."""
+    it = reader.messages(connections=connections)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:
+            raise LogError(f"{p}: corrupt bag: {exc}") from exc
+        yield item
+
+
 def _bridge_topic(connections: Iterable[object], name: str, odom_t: str) -> str | None:
     """The bridge's own Odometry topic ``name`` (any namespace), if the log has it."""
     for c in connections:
@@ -193,7 +208,7 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
             for c in reader.connections
             if c.topic == scan_t or c.topic in odom_topics or c.topic == "/tf_static"
         ]
-        for conn, t_ns, raw in reader.messages(connections=wanted):
+        for conn, t_ns, raw in _messages(reader, p, wanted):
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
             except Exception as exc:
@@ -256,6 +271,8 @@ def _read_carmen(p: Path) -> RobotLog:
                         ranges = np.asarray([float(v) for v in f[2 : 2 + n]], dtype=np.float32)
                         x, y, th = (float(v) for v in f[2 + n : 5 + n])
                         stamp = float(f[8 + n])
+                        if n < 1 or not math.isfinite(stamp):
+                            raise ValueError(f"FLASER with {n} beams at time {stamp}")
                         # FLASER has no field of view: 180° over n beams, from −90°
                         # (docs/estimator-models.md §5.1)
                         inc = math.pi / n
@@ -267,13 +284,15 @@ def _read_carmen(p: Path) -> RobotLog:
                         odom.append((float(f[7]), float(f[1]), float(f[2]), float(f[3])))
                 except (ValueError, IndexError):
                     bad += 1
-    except OSError as exc:
+    except (OSError, EOFError, zlib.error) as exc:  # a truncated or corrupt .gz too
         raise LogError(f"{p}: cannot read CARMEN log: {exc}") from exc
     if not scans:
         raise LogError(
             f"{p}: no FLASER lines (CARMEN log expected)"
             + (f"; {bad} malformed lines" if bad else "")
         )
+    order = sorted(range(len(scans)), key=lambda i: scans[i].stamp)  # in time order, as bags
+    scans, scan_poses = [scans[i] for i in order], [scan_poses[i] for i in order]
     o = np.asarray(sorted(odom), dtype=np.float64) if odom else np.zeros((0, 4))
     return RobotLog(
         scans,
