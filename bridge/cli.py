@@ -1,30 +1,42 @@
 """``tb3-bridge``: the command line (documented in README and docs/bridge.md).
 
-Every flag maps to one field of :class:`~bridge.config.BridgeConfig` (its ``dest`` is the dotted
-field name); flags not given leave the TOML file's value (``--config``) or the default in place.
+Every flag that configures the bridge maps to one field of :class:`~bridge.config.BridgeConfig`
+(its ``dest`` is the dotted field name); flags not given leave the TOML file's value
+(``--config``) or the default in place. A command's flags that are not configuration
+(``record``'s OUT, ``eval``'s files) stay in the parsed namespace.
 
-Subcommands ``sim`` and ``run`` are the service (bridge/service/sim.py, bridge/service/core.py). Other tools
-plug in without editing this file: a module ``bridge/cmd_<name>.py`` that defines ``HELP: str``,
-``add_arguments(parser)`` and ``main(args, config) -> int`` becomes ``tb3-bridge <name>``
-(``<name>`` with ``_`` shown as ``-``). For ``replay``, whose documented flags are declared here,
-``bridge/cmd_replay.py`` adds its own extra flags and does the work; until it exists ``replay``
-says so and exits with status 2.
+The commands are the table :data:`COMMANDS`: name → :class:`Command` (``"module:function"``, a
+help line, and a function declaring the command's flags). The module is imported only when its
+command runs, and the flag functions import nothing but argparse and bridge.config, so
+``tb3-bridge --help`` starts without numpy, Zenoh, rosbags or the estimator
+(tests/test_cli.py checks it; benchmarks/bench_cli_start.py times it).
+
+Adding a command (``router``, ``fleet``, ...) is one entry in :data:`COMMANDS`::
+
+    "router": Command(
+        "bridge.net.router:main",  # main(args: argparse.Namespace, config: BridgeConfig) -> int
+        "a Zenoh router for a fleet of bridges",
+        _router_arguments,  # declares its flags, e.g. p.add_argument(...) and _zenoh_options(p)
+        description="...",  # optional: the paragraph under ``tb3-bridge router --help``
+    ),
+
+The function returns the exit status. Option groups to reuse: :func:`_config_options`
+(--config, --namespace, --json, --log-level), :func:`_zenoh_options`, :func:`_ros2_options`,
+:func:`_recording_options`, :func:`_estimator_options`, :func:`_view_options`; a new flag that
+configures the bridge gets a field in bridge/config.py and that field's dotted name as ``dest``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import logging
-import pkgutil
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import bridge
 from bridge.config import (
     DRIVE_MODES,
     ENCODER_SOURCES,
@@ -38,11 +50,16 @@ from bridge.config import (
     ConfigError,
     load_config,
 )
+from bridge.offline.arguments import (
+    calibrate_arguments,
+    eval_arguments,
+    map_from_log_arguments,
+    replay_options,
+)
 
-__all__ = ["build_parser", "main", "parse_args"]
+__all__ = ["COMMANDS", "Command", "build_parser", "main", "parse_args"]
 
 D = BridgeConfig()  # the defaults, shown in --help (written once, in bridge/config.py)
-NOT_IMPLEMENTED = 2
 
 EPILOG = """\
 examples:
@@ -66,7 +83,17 @@ def _desc(text: str) -> str:
 
 
 def _common_options(p: argparse.ArgumentParser) -> None:
-    """Options of every service command: configuration file, Zenoh, ROS 2, output."""
+    """Options of the service commands (sim, run): configuration, Zenoh, recording, ROS 2."""
+    _config_options(p)
+    _zenoh_options(p, commands=True)
+    _recording_options(p)
+    _ros2_options(p)
+
+
+def _config_options(
+    p: argparse.ArgumentParser, *, namespace: bool = True, json: bool = True
+) -> None:
+    """--config and --log-level; --namespace and --json for the commands that use them."""
     g = p.add_argument_group("configuration")
     g.add_argument(
         "--config",
@@ -75,19 +102,21 @@ def _common_options(p: argparse.ArgumentParser) -> None:
         dest="config_file",
         help="read settings from a TOML file first; flags given here override it",
     )
-    g.add_argument(
-        "--namespace",
-        metavar="NS",
-        dest="namespace",
-        help=f"first chunk(s) of every Zenoh key (default: {D.namespace})",
-    )
-    g.add_argument(
-        "--json",
-        action="store_const",
-        const=True,
-        dest="json",
-        help="print machine-readable JSON status lines on stdout instead of the live line",
-    )
+    if namespace:
+        g.add_argument(
+            "--namespace",
+            metavar="NS",
+            dest="namespace",
+            help=f"first chunk(s) of every Zenoh key (default: {D.namespace})",
+        )
+    if json:
+        g.add_argument(
+            "--json",
+            action="store_const",
+            const=True,
+            dest="json",
+            help="print machine-readable JSON status lines on stdout instead of the live line",
+        )
     g.add_argument(
         "--log-level",
         choices=LOG_LEVELS,
@@ -95,6 +124,9 @@ def _common_options(p: argparse.ArgumentParser) -> None:
         help=f"log messages on stderr from this level (default: {D.log_level})",
     )
 
+
+def _zenoh_options(p: argparse.ArgumentParser, *, commands: bool = False) -> None:
+    """The Zenoh session's flags; ``commands``: also --cmd-vel (a bridge that obeys NS/cmd_vel)."""
     z = p.add_argument_group("Zenoh (one session per process; peer mode unless told otherwise)")
     z.add_argument(
         "--zenoh-listen",
@@ -129,14 +161,17 @@ def _common_options(p: argparse.ArgumentParser) -> None:
         dest="zenoh.multicast_scouting",
         help="multicast scouting to find peers on the LAN (default: the config file's, else on)",
     )
-    z.add_argument(
-        "--cmd-vel",
-        choices=("on", "off"),
-        dest="zenoh.cmd_vel",
-        help="obey NS/cmd_vel (and the ROS 2 cmd_vel); off rejects every motion command "
-        "(default: on; docs/security.md)",
-    )
+    if commands:
+        z.add_argument(
+            "--cmd-vel",
+            choices=("on", "off"),
+            dest="zenoh.cmd_vel",
+            help="obey NS/cmd_vel (and the ROS 2 cmd_vel); off rejects every motion command "
+            "(default: on; docs/security.md)",
+        )
 
+
+def _recording_options(p: argparse.ArgumentParser) -> None:
     rec = p.add_argument_group("recording (docs/offline.md)")
     rec.add_argument(
         "--record",
@@ -154,6 +189,8 @@ def _common_options(p: argparse.ArgumentParser) -> None:
         help="record every serial device's bytes into DIR (python -m firmware_sim --replay-raw DIR)",
     )
 
+
+def _ros2_options(p: argparse.ArgumentParser) -> None:
     r = p.add_argument_group("ROS 2 (CDR messages besides the JSON keys)")
     r.add_argument(
         "--ros2",
@@ -212,6 +249,12 @@ def _estimator_options(p: argparse.ArgumentParser, *, initial_default: str) -> N
         dest="estimator.particles",
         help="particle count (default: the estimator's MCLConfig)",
     )
+    e.add_argument(
+        "--deskew",
+        choices=("on", "off"),
+        dest="estimator.deskew",
+        help="undo the robot's motion during each lidar revolution (default: on)",
+    )
 
 
 def _view_options(p: argparse.ArgumentParser, *, web_default: str, replay: bool = False) -> None:
@@ -252,17 +295,7 @@ def _view_options(p: argparse.ArgumentParser, *, web_default: str, replay: bool 
         )
 
 
-def _sim_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "sim",
-        formatter_class=_Formatter,
-        help="emulated TurtleBot3 + bridge in one process",
-        description=_desc(
-            "The emulated OpenCR and lidar on PTYs, the bridge connected to them "
-            "through the real serial drivers, MCL on the TurtleBot3 World map, Zenoh output "
-            "and a live status line. Ctrl-C (or --duration) ends it with a summary."
-        ),
-    )
+def _sim_arguments(p: argparse.ArgumentParser) -> None:
     s = p.add_argument_group("simulation")
     s.add_argument(
         "--duration",
@@ -335,16 +368,7 @@ def _sim_parser(sub: Any) -> None:
     _common_options(p)
 
 
-def _run_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "run",
-        formatter_class=_Formatter,
-        help="the bridge against a real (or separately emulated) robot",
-        description=_desc(
-            "Connect to a TurtleBot3's OpenCR (or U2D2 motors) and lidar, localize "
-            "on --map and publish over Zenoh."
-        ),
-    )
+def _run_arguments(p: argparse.ArgumentParser) -> None:
     d = p.add_argument_group("devices")
     d.add_argument(
         "--opencr",
@@ -415,16 +439,7 @@ def _run_parser(sub: Any) -> None:
     _common_options(p)
 
 
-def _replay_parser(sub: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = sub.add_parser(
-        "replay",
-        formatter_class=_Formatter,
-        help="offline localization on a recorded log",
-        description=_desc(
-            "Localize on a rosbag2 (sqlite3, MCAP), ROS 1 bag or CARMEN log as fast as the "
-            "machine allows, and write the poses."
-        ),
-    )
+def _replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("replay.log", metavar="LOG", type=Path, help="the recorded log")
     p.add_argument(
         "--out",
@@ -435,34 +450,84 @@ def _replay_parser(sub: Any) -> argparse.ArgumentParser:
     )
     _estimator_options(p, initial_default="global localization")
     _view_options(p, web_default="off", replay=True)
-    p.add_argument(
-        "--config",
-        metavar="FILE.toml",
-        type=Path,
-        dest="config_file",
-        help="read settings from a TOML file",
-    )
-    p.add_argument(
-        "--log-level",
-        choices=LOG_LEVELS,
-        dest="log_level",
-        help=f"log level on stderr (default: {D.log_level})",
-    )
-    return p
+    replay_options(p)
+    _config_options(p, namespace=False, json=False)
 
 
-def _plugins() -> dict[str, Any]:
-    """``bridge/cmd_<name>.py`` modules (see the module docstring)."""
-    found = {}
-    for info in pkgutil.iter_modules(bridge.__path__):
-        if info.name.startswith("cmd_"):
-            found[info.name.removeprefix("cmd_").replace("_", "-")] = importlib.import_module(
-                f"bridge.{info.name}"
-            )
-    return found
+def _record_arguments(p: argparse.ArgumentParser) -> None:
+    """What ``record`` honours: where to write, how long, and the Zenoh session to listen on."""
+    p.add_argument("out", metavar="OUT", type=Path, help="new rosbag2 directory to write")
+    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
+    _config_options(p, json=False)
+    _zenoh_options(p)
 
 
-def build_parser(plugins: dict[str, Any] | None = None) -> argparse.ArgumentParser:
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One ``tb3-bridge`` command (see the module docstring)."""
+
+    entry: str  # "module:function"; function(args, config) -> exit status, imported on use
+    help: str  # the line in ``tb3-bridge --help``
+    # declares the command's flags; imports nothing heavy (tb3-bridge --help builds them all)
+    arguments: Callable[[argparse.ArgumentParser], None]
+    description: str = ""  # the paragraph under ``tb3-bridge NAME --help`` (default: help)
+
+    def load(self) -> Callable[[argparse.Namespace, BridgeConfig], int]:
+        module, _, function = self.entry.partition(":")
+        entry: Callable[[argparse.Namespace, BridgeConfig], int] = getattr(
+            importlib.import_module(module), function
+        )
+        return entry
+
+
+COMMANDS: dict[str, Command] = {
+    "sim": Command(
+        "bridge.service.sim:run_sim",
+        "emulated TurtleBot3 + bridge in one process",
+        _sim_arguments,
+        description="The emulated OpenCR and lidar on PTYs, the bridge connected to them "
+        "through the real serial drivers, MCL on the TurtleBot3 World map, Zenoh output "
+        "and a live status line. Ctrl-C (or --duration) ends it with a summary.",
+    ),
+    "run": Command(
+        "bridge.service.app:run_bridge",
+        "the bridge against a real (or separately emulated) robot",
+        _run_arguments,
+        description="Connect to a TurtleBot3's OpenCR (or U2D2 motors) and lidar, localize "
+        "on --map and publish over Zenoh.",
+    ),
+    "replay": Command(
+        "bridge.offline.tools:run_replay",
+        "offline localization on a recorded log",
+        _replay_arguments,
+        description="Localize on a rosbag2 (sqlite3, MCAP), ROS 1 bag or CARMEN log as fast as "
+        "the machine allows, and write the poses. Every flag is also a [replay] (or [estimator]) "
+        "entry of a --config file.",
+    ),
+    "record": Command(
+        "bridge.offline.record_cmd:main",
+        "record a running bridge's scans, odometry and poses from Zenoh into MCAP",
+        _record_arguments,
+    ),
+    "map-from-log": Command(
+        "bridge.offline.tools:run_map_from_log",
+        "build a map_server map from a log's scans at known poses",
+        map_from_log_arguments,
+    ),
+    "eval": Command(
+        "bridge.offline.tools:run_eval",
+        "accuracy of estimated poses: relation errors or absolute trajectory error",
+        eval_arguments,
+    ),
+    "calibrate": Command(
+        "bridge.offline.calibrate:main",
+        "learn the beam model's parameters from a log, poses and a map",
+        calibrate_arguments,
+    ),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tb3-bridge",
         formatter_class=_Formatter,
@@ -474,14 +539,14 @@ def build_parser(plugins: dict[str, Any] | None = None) -> argparse.ArgumentPars
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    _sim_parser(sub)
-    _run_parser(sub)
-    replay = _replay_parser(sub)
-    for name, module in (plugins or {}).items():
-        if name == "replay":
-            module.add_arguments(replay)
-        else:
-            module.add_arguments(sub.add_parser(name, formatter_class=_Formatter, help=module.HELP))
+    for name, command in COMMANDS.items():
+        p = sub.add_parser(
+            name,
+            formatter_class=_Formatter,
+            help=command.help,
+            description=_desc(command.description or command.help),
+        )
+        command.arguments(p)
     return parser
 
 
@@ -494,28 +559,15 @@ def _version() -> str:
         return "unknown"
 
 
-def _service(command: str) -> Callable[[BridgeConfig], int] | None:
-    """The entry point of ``sim``/``run``, or None while that module has not landed."""
-    module, func = {"sim": ("bridge.service.sim", "run_sim"), "run": ("bridge.service.app", "run_bridge")}[command]
-    if importlib.util.find_spec(module) is None:
-        return None
-    entry: Callable[[BridgeConfig], int] | None = getattr(
-        importlib.import_module(module), func, None
-    )
-    return entry
-
-
 _TOP_LEVEL = ("namespace", "json", "log_level")
 
 
-def parse_args(
-    argv: Sequence[str] | None = None, plugins: dict[str, Any] | None = None
-) -> tuple[argparse.Namespace, BridgeConfig]:
+def parse_args(argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, BridgeConfig]:
     """Parse the command line into the namespace and the configuration (exits 2 on bad input)."""
-    parser = build_parser(plugins)
+    parser = build_parser()
     args = parser.parse_args(argv)
-    # flags not given are None; only dotted config fields (and the top-level ones) go to the config,
-    # a plugin's own flags stay in `args`
+    # flags not given are None; only dotted config fields (and the top-level ones) go to the
+    # config, a command's other flags stay in `args`
     given = {k: v for k, v in vars(args).items() if v is not None and ("." in k or k in _TOP_LEVEL)}
     try:
         config = load_config(args.command, given, getattr(args, "config_file", None))
@@ -525,21 +577,11 @@ def parse_args(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    plugins = _plugins()
-    args, config = parse_args(argv, plugins)
+    args, config = parse_args(argv)
     logging.basicConfig(
         level=config.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    if args.command in plugins:
-        return int(plugins[args.command].main(args, config))
-    if args.command == "replay":
-        print("tb3-bridge replay: not yet implemented", file=sys.stderr)
-        return NOT_IMPLEMENTED
-    entry = _service(args.command)
-    if entry is None:
-        print(f"tb3-bridge {args.command}: not yet implemented", file=sys.stderr)
-        return NOT_IMPLEMENTED
-    return entry(config)
+    return int(COMMANDS[args.command].load()(args, config))
 
 
 if __name__ == "__main__":

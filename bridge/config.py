@@ -24,7 +24,7 @@ import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -47,7 +47,6 @@ __all__ = [
     "validate_namespace",
 ]
 
-COMMANDS = ("sim", "run", "replay")
 ZENOH_MODES = ("peer", "client", "router")
 ROS2_MODES = ("off", "bridge", "rmw_zenoh")
 ROS2_DISTROS = ("jazzy", "humble")
@@ -56,6 +55,7 @@ LIDAR_MODELS = ("lds01", "lds02")
 ENCODER_SOURCES = ("opencr", "can")
 DRIVE_MODES = ("patrol", "zenoh")
 LOG_LEVELS = ("debug", "info", "warning", "error")
+RAY_CASTERS = ("auto", "lut", "march", "exact")  # replay's; auto: estimator.raycast picks by map size
 
 # x, y, yaw (m, m, rad), or "global" for global localization
 InitialPose = tuple[float, float, float] | Literal["global"]
@@ -138,6 +138,8 @@ class EstimatorSettings:
     # None: the emulator's start pose (sim), global localization (run)
     initial_pose: InitialPose | None = None
     particles: int | None = None  # None: MCLConfig's default
+    # undo the robot's motion during each lidar revolution before weighting (docs/bridge.md)
+    deskew: bool = True
     particles_hz: float = 2.0  # NS/particles: at most a few Hz (README, "Keys")
     status_hz: float = 1.0  # NS/status: 1 Hz (README, "Keys")
 
@@ -186,8 +188,37 @@ class SimSettings:
 
 @dataclass(frozen=True, slots=True)
 class ReplaySettings:
+    """``tb3-bridge replay`` (bridge/offline/replay.py ReplayOptions takes these)."""
+
     log: Path | None = None  # rosbag2 (sqlite3/MCAP), ROS 1 bag or CARMEN log
     out: Path | None = None  # poses CSV: stamp,x,y,yaw
+    out_bag: Path | None = None  # the poses as /amcl_pose into a new rosbag2 (MCAP)
+    scan_topic: str | None = None  # None: the log's LaserScan topic, found by type
+    odom_topic: str | None = None  # None: the log's Odometry topic, found by type
+    laser_pose: tuple[float, float, float] | None = None  # None: the log's /tf_static, else 0
+    beams: int = 60  # beams per scan for the beam model (replay.py's DEFAULT_BEAMS)
+    seed: int = 0  # the MCL's seed, as the sim's
+    # None: nav2_amcl's initial covariance (replay.py DEFAULT_INITIAL_STD); m, m, rad
+    initial_std: tuple[float, float, float] | None = None
+    max_range: float | None = None  # beam model z_max; None: the first scan's range_max
+    ray_caster: str = "auto"
+    start: float = 0.0  # s of log skipped
+    duration: float | None = None  # s of log replayed; None: to the end
+    map_check: bool = True  # refuse a first scan that does not fit the map at the initial pose
+    quiet: bool = False  # no progress bar
+
+    def __post_init__(self) -> None:
+        _choice("replay.ray_caster", self.ray_caster, RAY_CASTERS)
+        if self.beams < 1:
+            raise ConfigError(f"replay.beams must be >= 1, not {self.beams}")
+        if self.initial_std is not None and min(self.initial_std) < 0:
+            raise ConfigError(f"replay.initial_std must be >= 0, not {self.initial_std}")
+        for name in ("max_range", "duration"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"replay.{name} must be a positive number, not {value}")
+        if not (math.isfinite(self.start) and self.start >= 0):
+            raise ConfigError(f"replay.start must be >= 0 s, not {self.start}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -361,11 +392,11 @@ def _coerce(cls: type, dotted: str, value: Any) -> Any:
 def _convert(hint: Any, value: Any, dotted: str) -> Any:
     if dotted.endswith("initial_pose"):
         return None if value is None else parse_initial_pose(value)
-    if dotted.endswith("start_pose"):
-        return None if value is None else parse_pose(value)
     if dotted.endswith("wheel_noise"):
         return parse_wheel_noise(value)
     args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple and args == (float, float, float):  # a pose, a std
+        return parse_pose(value)
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
@@ -460,7 +491,3 @@ def _choice(name: str, value: Any, choices: tuple[str, ...], *, optional: bool =
     if value not in choices:
         raise ConfigError(f"{name} must be one of {', '.join(choices)}, not {value!r}")
 
-
-def section_fields(cls: type) -> list[str]:
-    """Field names of a settings class (for the CLI and the docs)."""
-    return [f.name for f in fields(cls)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import types
@@ -183,35 +184,117 @@ def test_bad_choice_is_argparse_error(capsys: pytest.CaptureFixture[str]) -> Non
     assert done.value.code == 2 and "lds03" in capsys.readouterr().err
 
 
-def test_replay_says_not_implemented_until_its_module_lands(
+HEAVY = ("numpy", "zenoh", "rosbags", "estimator")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["record", "--help"], ["replay", "--help"]])
+def test_help_imports_neither_numpy_zenoh_rosbags_nor_the_estimator(argv: list[str]) -> None:
+    code = (
+        "import sys\n"
+        "from bridge.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as done:\n"
+        "    assert done.code == 0, done.code\n"
+        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[-1] == "[]", out.stdout.splitlines()[-1]
+
+
+def test_record_help_shows_only_the_options_record_honours(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    plugins = cli._plugins()
-    if "replay" in plugins:  # the offline tools have landed: the command is theirs
-        assert callable(plugins["replay"].main)
-        return
-    assert cli.main(["replay", "some.bag", "--map", "m.yaml"]) == 2
-    assert "not yet implemented" in capsys.readouterr().err
+    text = _help("record", capsys=capsys)
+    for flag in (
+        "OUT",
+        "--duration",
+        "--namespace",
+        "--zenoh-connect",
+        "--zenoh-listen",
+        "--config",
+    ):
+        assert flag in text, flag
+    # the service's flags do nothing in a recorder: not offered
+    for flag in ("--json", "--ros2", "--record", "--cmd-vel", "--map", "--opencr"):
+        assert flag not in text, flag
 
 
-def test_a_plugin_module_becomes_a_subcommand(monkeypatch: pytest.MonkeyPatch) -> None:
-    seen: list[tuple[object, BridgeConfig]] = []
-    plugin = types.SimpleNamespace(
-        HELP="say hello",
-        add_arguments=lambda p: p.add_argument("--name", default="world"),
-        main=lambda args, config: seen.append((args.name, config)) or 0,
+def test_every_command_names_an_importable_function() -> None:
+    assert {"sim", "run", "replay", "record", "map-from-log", "eval", "calibrate"} <= set(
+        cli.COMMANDS
     )
-    monkeypatch.setattr(cli, "_plugins", lambda: {"hello": plugin})
-    assert cli.main(["hello", "--name", "tb3"]) == 0
-    assert seen[0][0] == "tb3" and seen[0][1].command == "hello"
+    for name, command in cli.COMMANDS.items():
+        assert callable(command.load()), name
+
+
+def test_a_command_is_one_table_entry(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[tuple[object, BridgeConfig]] = []
+    module = types.ModuleType("tb3_hello_command")
+    module.main = lambda args, config: seen.append((args.name, config)) or 0  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "tb3_hello_command", module)
+    monkeypatch.setitem(
+        cli.COMMANDS,
+        "hello",
+        cli.Command(
+            "tb3_hello_command:main",
+            "say hello",
+            lambda p: (p.add_argument("--name", default="world"), cli._zenoh_options(p)),
+        ),
+    )
+    assert cli.main(["hello", "--name", "tb3", "--zenoh-connect", "tcp/127.0.0.1:7447"]) == 0
+    name, config = seen[0]
+    assert name == "tb3" and config.command == "hello"
+    assert config.zenoh.connect == ("tcp/127.0.0.1:7447",)
 
 
 def test_sim_and_run_dispatch_to_the_service(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[BridgeConfig] = []
-    monkeypatch.setattr(cli, "_service", lambda command: lambda cfg: calls.append(cfg) or 0)
+    for name in ("sim", "run"):
+        fake = types.ModuleType(f"tb3_fake_{name}")
+        fake.main = lambda args, cfg: calls.append(cfg) or 0  # type: ignore[attr-defined]
+        monkeypatch.setitem(sys.modules, fake.__name__, fake)
+        monkeypatch.setitem(
+            cli.COMMANDS,
+            name,
+            dataclasses.replace(cli.COMMANDS[name], entry=f"{fake.__name__}:main"),
+        )
     assert cli.main(["sim", "--duration", "1"]) == 0
     assert cli.main(["run"]) == 0
     assert [c.command for c in calls] == ["sim", "run"]
+
+
+def test_replay_flags_and_its_config_file_land_in_the_config(tmp_path: Path) -> None:
+    toml = tmp_path / "replay.toml"
+    toml.write_text('[replay]\nbeams = 30\nray_caster = "march"\nscan_topic = "/base_scan"\n')
+    argv = ["replay", "run1.mcap", "--config", str(toml), "--seed", "4", "--no-map-check"]
+    _, cfg = cli.parse_args([*argv, "--laser-pose", "0.1,0,0", "--initial-std", "0.2,0.2,0.1"])
+    r = cfg.replay
+    assert r.log == Path("run1.mcap") and r.beams == 30 and r.ray_caster == "march"
+    assert r.scan_topic == "/base_scan" and r.seed == 4 and r.map_check is False
+    assert r.laser_pose == (0.1, 0.0, 0.0) and r.initial_std == (0.2, 0.2, 0.1)
+    _, cfg = cli.parse_args([*argv, "--beams", "90"])  # the flag wins over the file
+    assert cfg.replay.beams == 90
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
+        (["--initial-std=-1,0,0"], "initial_std"),
+        (["--laser-pose", "1,2"], "laser_pose"),
+        (["--beams", "0"], "beams"),
+        (["--duration=-3"], "duration"),
+    ],
+)
+def test_bad_replay_values_exit_2_with_a_message(
+    flags: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as done:
+        cli.parse_args(["replay", "log.bag", *flags])
+    assert done.value.code == 2 and needle in capsys.readouterr().err
 
 
 def test_console_script_is_installed() -> None:

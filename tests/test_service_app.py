@@ -8,6 +8,7 @@ stopped" is what they check, and a real device cannot be made to fail on cue.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import io
 import logging
@@ -51,6 +52,10 @@ class StandIn:
             "wheels: cmd_vel 0" if self.name == "wheels" else f"{self.name}: stopped"
         )
         self._stop.set()
+
+    @property
+    def ready(self) -> bool:  # the WheelSource contract: can take velocity commands now
+        return self.connected and not self._stop.is_set()
 
     def set_velocity(self, v: float, w: float) -> None:
         self.events.append(f"wheels: cmd_vel {v:g}")
@@ -253,5 +258,5 @@ def test_run_reports_a_bad_map_and_exits_2(
     tmp_path: object, capsys: pytest.CaptureFixture[str]
 ) -> None:
     cfg = load_config("run", {"estimator.map": "/nonexistent/map.yaml"})
-    assert app.run_bridge(cfg) == app.EXIT_USAGE
+    assert app.run_bridge(argparse.Namespace(), cfg) == app.EXIT_USAGE
     assert "map.yaml" in capsys.readouterr().out

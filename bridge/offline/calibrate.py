@@ -1,4 +1,5 @@
-"""``tb3-bridge calibrate``: EM of the beam model's intrinsic parameters (docs/offline.md).
+"""``tb3-bridge calibrate``: EM of the beam model's intrinsic parameters (docs/offline.md); its
+flags are in bridge/offline/arguments.py.
 
 Readings from scans spread over a log, the ranges the map predicts at the given poses, and
 Probabilistic Robotics Table 6.2 (estimator.sensors.learn_intrinsic_parameters); the result is
@@ -8,17 +9,14 @@ printed and written as the ``[beam_model]`` section of a ``--config`` TOML file.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
 from bridge.config import BridgeConfig
 from bridge.logs.poses import read_poses_csv
 from bridge.logs.readers import RobotLog
-from bridge.offline.replay import DEFAULT_BEAMS
 from bridge.offline.tools import (
     CommandError,
-    add_log_options,
     laser_poses_for_scans,
     load_map_or_fail,
     read_log_or_fail,
@@ -28,41 +26,8 @@ from estimator.maps import OccupancyGrid
 from estimator.raycast import make_ray_caster
 from estimator.sensors import BeamModelParams, learn_intrinsic_parameters, preprocess_ranges
 
-HELP = "learn the beam model's parameters from a log, poses and a map"
 BEAM_KEYS = ("z_hit", "z_short", "z_max", "z_rand", "sigma_hit", "lambda_short")
-__all__ = ["HELP", "add_arguments", "beam_params_toml", "calibration_pairs", "main"]
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG", type=Path, help="bag or CARMEN log with laser scans")
-    p.add_argument("--map", metavar="MAP.yaml", type=Path, dest="calib_map", required=True)
-    p.add_argument(
-        "--poses",
-        metavar="POSES.csv",
-        type=Path,
-        help="robot poses at the scans (e.g. replay --out; default: a CARMEN log's own)",
-    )
-    p.add_argument("--out", metavar="FILE.toml", type=Path, help="write the TOML snippet here")
-    p.add_argument(
-        "--scans",
-        metavar="N",
-        type=int,
-        default=400,
-        help="scans used, evenly spread (default 400)",
-    )
-    p.add_argument("--beams", metavar="N", type=int, default=DEFAULT_BEAMS, help="beams per scan")
-    p.add_argument(
-        "--max-range", metavar="M", type=float, help="z_max (default: the scan's range_max)"
-    )
-    p.add_argument("--iterations", metavar="N", type=int, default=200, help="EM iterations at most")
-    p.add_argument(
-        "--max-gap",
-        metavar="S",
-        type=float,
-        default=0.5,
-        help="longest pose gap to interpolate over",
-    )
-    add_log_options(p)
+__all__ = ["beam_params_toml", "calibration_pairs", "main"]
 
 
 def main(args: argparse.Namespace, config: BridgeConfig) -> int:
@@ -100,7 +65,7 @@ def calibration_pairs(
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    log = read_log_or_fail(args, args.log)
+    log = read_log_or_fail(args.log, args.scan_topic, args.odom_topic)
     grid = load_map_or_fail(args.calib_map)
     poses = read_poses_csv(args.poses) if args.poses is not None else None
     laser, idx = laser_poses_for_scans(log, poses, args.laser_pose, args.max_gap)

@@ -2,7 +2,7 @@
 
 Subscribes to ``NS/scan``, ``NS/odom`` and ``NS/pose`` (their JSON payloads, README.md) and
 ``NS/status`` (for the model, hence the lidar mounting on ``/tf_static``), and writes them with :class:`bridge.logs.record.Recorder` as ROS 2 messages into a new rosbag2 (MCAP),
-until Ctrl-C or ``--duration``. The JSON scan carries ranges to 0.1 mm, so a replay of this
+until Ctrl-C or ``--duration`` (flags: bridge/cli.py, the namespace and Zenoh ones only). The JSON scan carries ranges to 0.1 mm, so a replay of this
 recording is close to, not identical with, the bridge's own poses; for an exact record use
 ``tb3-bridge sim|run --record OUT`` in the bridge process itself (docs/offline.md).
 """
@@ -16,7 +16,6 @@ import signal
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,16 +27,7 @@ from drivers.samples import OdometrySample
 from drivers.scan import Scan
 from drivers.tb3_models import model_by_name
 
-HELP = "record a running bridge's scans, odometry and poses from Zenoh into MCAP"
-__all__ = ["HELP", "ZenohRecording", "add_arguments", "main"]
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from bridge.cli import _common_options  # the same Zenoh/namespace flags as sim and run
-
-    p.add_argument("out", metavar="OUT", type=Path, help="new rosbag2 directory to write")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
-    _common_options(p)
+__all__ = ["ZenohRecording", "main"]
 
 
 def _num(v: Any) -> float:

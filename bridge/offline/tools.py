@@ -1,9 +1,10 @@
 """The offline commands ``replay``, ``map-from-log`` and ``eval`` (docs/offline.md); ``calibrate``
 is in bridge/offline/calibrate.py and uses the helpers here.
 
-Each command is ``add_*_arguments(parser)`` + ``run_*(args, config) -> exit status``; the
-``bridge/cmd_*.py`` shims plug them into ``tb3-bridge`` (see bridge/cli.py). Errors a user
-can fix (unreadable log, wrong map, bad pose file) print one line on stderr and exit 1.
+Each command is ``run_*(args, config) -> exit status``, named in bridge/cli.py's command table;
+their flags are declared in bridge/offline/arguments.py (``replay``'s land in
+``config.replay``). Errors a user can fix (unreadable log, wrong map, bad pose file) print one
+line on stderr and exit 1.
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from bridge.config import BridgeConfig, parse_pose
+from bridge.config import BridgeConfig
 from bridge.logs.poses import PoseTrack, read_poses_csv, write_poses_csv
 from bridge.logs.readers import LogError, RobotLog, read_log
+from bridge.offline.arguments import DEFAULT_USABLE_RANGE_M
 from bridge.offline.replay import (
-    DEFAULT_BEAMS,
     FIT_RADIUS_M,
     Progress,
     ReplayError,
@@ -42,10 +43,6 @@ from estimator.maps import MapError, OccupancyGrid, builtin_map_path, load_map
 
 __all__ = [
     "CommandError",
-    "add_eval_arguments",
-    "add_log_options",
-    "add_map_arguments",
-    "add_replay_arguments",
     "laser_poses_for_scans",
     "load_map_or_fail",
     "plot_trajectories",
@@ -55,8 +52,6 @@ __all__ = [
     "run_map_from_log",
     "run_replay",
 ]
-
-DEFAULT_USABLE_RANGE = 15.0  # m: mapping trusts returns up to here (ACES: walls stay one cell thin)
 
 
 class CommandError(Exception):
@@ -68,35 +63,11 @@ def report_error(command: str, exc: BaseException) -> int:
     return 1
 
 
-def _pose_arg(text: str) -> tuple[float, float, float]:
+def read_log_or_fail(
+    path: Path, scan_topic: str | None = None, odom_topic: str | None = None
+) -> RobotLog:
     try:
-        return parse_pose(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _std_arg(text: str) -> tuple[float, float, float]:
-    v = _pose_arg(text)
-    if min(v) < 0:
-        raise argparse.ArgumentTypeError("standard deviations must be >= 0")
-    return v
-
-
-def add_log_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("log")
-    g.add_argument("--scan-topic", metavar="TOPIC", help="LaserScan topic (default: found by type)")
-    g.add_argument("--odom-topic", metavar="TOPIC", help="Odometry topic (default: found by type)")
-    g.add_argument(
-        "--laser-pose",
-        metavar="X,Y,YAW",
-        type=_pose_arg,
-        help="laser mounting pose in the robot frame (default: the log's /tf_static, else 0,0,0)",
-    )
-
-
-def read_log_or_fail(args: argparse.Namespace, path: Path) -> RobotLog:
-    try:
-        return read_log(path, args.scan_topic, args.odom_topic)
+        return read_log(path, scan_topic, odom_topic)
     except LogError as exc:
         raise CommandError(str(exc)) from exc
 
@@ -109,89 +80,39 @@ def load_map_or_fail(path: Path | None) -> OccupancyGrid:
 
 
 # -- replay ----------------------------------------------------------------------------------
-def add_replay_arguments(p: argparse.ArgumentParser) -> None:
-    """Flags beyond those bridge/cli.py declares (LOG, --out, --map, --initial-pose, --particles)."""
-    add_log_options(p)
-    o = p.add_argument_group("replay")
-    o.add_argument(
-        "--out-bag",
-        metavar="PATH",
-        type=Path,
-        help="also write the poses as geometry_msgs/PoseWithCovarianceStamped (/amcl_pose) "
-        "into a new rosbag2 directory with one MCAP file (Foxglove, ros2 bag play)",
-    )
-    o.add_argument(
-        "--beams",
-        metavar="N",
-        type=int,
-        default=DEFAULT_BEAMS,
-        help=f"beams per scan for the beam model (default: {DEFAULT_BEAMS})",
-    )
-    o.add_argument("--seed", metavar="N", type=int, default=0, help="random seed (default: 0)")
-    o.add_argument(
-        "--initial-std",
-        metavar="SX,SY,SYAW",
-        type=_std_arg,
-        help="spread of the initial particles around --initial-pose, m, m, rad "
-        "(default: nav2_amcl's 0.5, 0.5, 0.262)",
-    )
-    o.add_argument(
-        "--max-range",
-        metavar="M",
-        type=float,
-        help="z_max of the beam model (default: the scan's range_max)",
-    )
-    o.add_argument(
-        "--ray-caster",
-        choices=("auto", "lut", "march", "exact"),
-        default="auto",
-        help="auto: lookup table on TurtleBot3-sized maps, distance-transform marching on big ones",
-    )
-    o.add_argument(
-        "--start", metavar="S", type=float, default=0.0, help="skip the first S s of the log"
-    )
-    o.add_argument("--duration", metavar="S", type=float, help="replay only S s of the log")
-    o.add_argument(
-        "--no-map-check",
-        action="store_false",
-        dest="map_check",
-        help="start even when the first scan does not fit the map at --initial-pose",
-    )
-    o.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
 def run_replay(args: argparse.Namespace, config: BridgeConfig) -> int:
     try:
-        return _replay(args, config)
+        return _replay(config)
     except (CommandError, ReplayError, OSError) as exc:
         return report_error("replay", exc)
 
 
-def _replay(args: argparse.Namespace, config: BridgeConfig) -> int:
-    if config.replay.log is None:
+def _replay(config: BridgeConfig) -> int:
+    r = config.replay
+    if r.log is None:
         raise CommandError("give the LOG to replay")
-    if args.out_bag is not None and args.out_bag.exists():
-        raise CommandError(f"--out-bag {args.out_bag} already exists")
-    log = read_log_or_fail(args, config.replay.log)
+    if r.out_bag is not None and r.out_bag.exists():
+        raise CommandError(f"--out-bag {r.out_bag} already exists")
+    log = read_log_or_fail(r.log, r.scan_topic, r.odom_topic)
     grid = load_map_or_fail(config.estimator.map)
     initial = config.estimator.initial_pose or "global"
     opts = ReplayOptions(
         initial_pose=initial,
         particles=config.estimator.particles,
-        beams=args.beams,
-        seed=args.seed,
-        laser_pose=args.laser_pose,
-        max_range=args.max_range,
+        beams=r.beams,
+        seed=r.seed,
+        laser_pose=r.laser_pose,
+        max_range=r.max_range,
         mcl=config.mcl,
         beam_model=config.beam_model,
-        ray_caster=args.ray_caster,
-        start=args.start,
-        duration=args.duration,
-        map_check=args.map_check,
-        **({"initial_std": args.initial_std} if args.initial_std else {}),
+        ray_caster=r.ray_caster,
+        start=r.start,
+        duration=r.duration,
+        map_check=r.map_check,
+        **({"initial_std": r.initial_std} if r.initial_std else {}),
     )
     s = log.scans[0]
-    source = "--laser-pose" if args.laser_pose else ("/tf_static" if log.laser_pose else "default")
+    source = "--laser-pose" if r.laser_pose else ("/tf_static" if log.laser_pose else "default")
     lp = opts.laser_pose or log.laser_pose or (0.0, 0.0, 0.0)
     print(
         f"log: {log.source}: {len(log.scans)} scans on {log.topics['scan']} ({len(s.ranges)} beams, "
@@ -203,15 +124,15 @@ def _replay(args: argparse.Namespace, config: BridgeConfig) -> int:
         f"map: {grid.source or config.estimator.map} {grid.width}×{grid.height} @ {grid.resolution:g} m; "
         f"initial pose {'global' if initial == 'global' else ','.join(f'{v:g}' for v in initial)}"
     )
-    progress = None if args.quiet else Progress()
+    progress = None if r.quiet else Progress()
     result = replay_log(log, grid, opts, progress)
     _report_replay(result)
-    if config.replay.out is not None:
-        write_poses_csv(config.replay.out, result.track)
-        print(f"wrote {config.replay.out} ({len(result.track)} poses)")
-    if args.out_bag is not None:
-        _write_pose_bag(args.out_bag, result.track)
-        print(f"wrote {args.out_bag} (/amcl_pose, {len(result.track)} messages)")
+    if r.out is not None:
+        write_poses_csv(r.out, result.track)
+        print(f"wrote {r.out} ({len(result.track)} poses)")
+    if r.out_bag is not None:
+        _write_pose_bag(r.out_bag, result.track)
+        print(f"wrote {r.out_bag} (/amcl_pose, {len(result.track)} messages)")
     return 0
 
 
@@ -240,34 +161,6 @@ def _write_pose_bag(path: Path, track: PoseTrack) -> None:
 
 
 # -- map-from-log ----------------------------------------------------------------------------
-def add_map_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG", type=Path, help="bag or CARMEN log with laser scans")
-    p.add_argument(
-        "--poses",
-        metavar="POSES.csv",
-        type=Path,
-        help="robot poses (stamp,x,y,yaw) interpolated to each scan (default: a CARMEN log's own)",
-    )
-    p.add_argument("--out", metavar="MAP.yaml", type=Path, required=True, help="map to write")
-    p.add_argument(
-        "--resolution", metavar="M", type=float, default=0.05, help="cell size (default 0.05)"
-    )
-    p.add_argument(
-        "--usable-range",
-        metavar="M",
-        type=float,
-        help=f"trust returns up to this range (default: range_max, at most {DEFAULT_USABLE_RANGE:g} m)",
-    )
-    p.add_argument(
-        "--max-gap",
-        metavar="S",
-        type=float,
-        default=0.5,
-        help="longest pose gap to interpolate over",
-    )
-    add_log_options(p)
-
-
 def run_map_from_log(args: argparse.Namespace, config: BridgeConfig) -> int:
     try:
         return _map_from_log(args)
@@ -304,12 +197,12 @@ def laser_poses_for_scans(
 
 def _map_from_log(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    log = read_log_or_fail(args, args.log)
+    log = read_log_or_fail(args.log, args.scan_topic, args.odom_topic)
     poses = read_poses_csv(args.poses) if args.poses is not None else None
     laser, idx = laser_poses_for_scans(log, poses, args.laser_pose, args.max_gap)
     scans = [log.scans[i] for i in idx]
     max_range = max(s.range_max for s in scans)
-    usable = args.usable_range or min(max_range, DEFAULT_USABLE_RANGE)
+    usable = args.usable_range or min(max_range, DEFAULT_USABLE_RANGE_M)
     m = occupancy_grid_mapping(
         laser,
         [s.ranges for s in scans],
@@ -332,44 +225,6 @@ def _map_from_log(args: argparse.Namespace) -> int:
 
 
 # -- eval ------------------------------------------------------------------------------------
-def add_eval_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("poses", metavar="POSES.csv", type=Path, help="the estimate (stamp,x,y,yaw)")
-    ref = p.add_mutually_exclusive_group(required=True)
-    ref.add_argument(
-        "--relations", metavar="FILE", type=Path, help="Kümmerle et al. 2009 relations file"
-    )
-    ref.add_argument(
-        "--ground-truth", metavar="FILE", type=Path, help="ground-truth poses (stamp,x,y,yaw CSV)"
-    )
-    p.add_argument(
-        "--time-offset",
-        metavar="S",
-        type=float,
-        default=0.0,
-        help="add S seconds to the estimate's stamps first",
-    )
-    p.add_argument(
-        "--max-gap",
-        metavar="S",
-        type=float,
-        default=0.5,
-        help="longest gap between poses to interpolate over (default 0.5 s)",
-    )
-    p.add_argument(
-        "--plot", metavar="OUT.png", type=Path, help="draw the trajectories (matplotlib)"
-    )
-    p.add_argument(
-        "--map", metavar="MAP.yaml", type=Path, dest="plot_map", help="map under the plot"
-    )
-    p.add_argument(
-        "--reference",
-        metavar="FILE",
-        type=Path,
-        help="reference path to draw (pose CSV or CARMEN log; default: the ground truth)",
-    )
-    p.add_argument("--json", action="store_true", dest="as_json", help="print the errors as JSON")
-
-
 def run_eval(args: argparse.Namespace, config: BridgeConfig) -> int:
     try:
         return _eval(args)

@@ -13,6 +13,7 @@ Signals only set the stop event; a second Ctrl-C forces the exit at once.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import logging
@@ -219,8 +220,9 @@ async def _shell(prog: str, config: BridgeConfig, body: Callable[[Shell], Awaita
         close_session(session)
 
 
-def run_bridge(config: BridgeConfig) -> int:
-    """``tb3-bridge run``: the service against real (or separately emulated) devices."""
+def run_bridge(args: argparse.Namespace, config: BridgeConfig) -> int:
+    """``tb3-bridge run``: the service against real (or separately emulated) devices (every
+    flag of ``run`` is in ``config``; ``args`` is the command table's usual first argument)."""
     return run_command("tb3-bridge run", config, _run)
 
 

@@ -10,6 +10,7 @@ truth. ``--duration`` (or Ctrl-C) ends it with a one-paragraph summary.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import json
@@ -157,8 +158,9 @@ def _status_line(
     return line, doc
 
 
-def run_sim(config: BridgeConfig) -> int:
-    """``tb3-bridge sim``: the shared lifecycle (bridge/service/app.py) around the emulator."""
+def run_sim(args: argparse.Namespace, config: BridgeConfig) -> int:
+    """``tb3-bridge sim``: the shared lifecycle (bridge/service/app.py) around the emulator
+    (every flag of ``sim`` is in ``config``)."""
     return run_command("tb3-bridge sim", config, _sim)
 
 
