@@ -32,6 +32,7 @@ from bridge.net.payloads import InitialPoseCommand
 from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
 from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService
 from bridge.service.supervisor import NamedTask
+from bridge.view.hub import ViewError, ViewHub, start_views
 from estimator.maps import MapError, OccupancyGrid, builtin_map_path, load_map
 
 __all__ = [
@@ -211,12 +212,16 @@ async def _shell(prog: str, config: BridgeConfig, body: Callable[[Shell], Awaita
     except (MapError, ZenohSetupError) as exc:
         printer.message(f"{prog}: {exc}")
         return EXIT_USAGE
+    views: ViewHub | None = None  # --view, --foxglove: their own thread (bridge/view/hub.py)
     try:
+        views = start_views(config, session, grid, printer.message)
         return await body(Shell(prog, config, printer, stop, grid, session))
-    except UsageError as exc:
+    except (UsageError, ViewError) as exc:
         printer.message(f"{prog}: {exc}")
         return EXIT_USAGE
     finally:
+        if views is not None:
+            views.stop()
         close_session(session)
 
 

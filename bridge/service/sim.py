@@ -161,6 +161,8 @@ def _status_line(
 def run_sim(args: argparse.Namespace, config: BridgeConfig) -> int:
     """``tb3-bridge sim``: the shared lifecycle (bridge/service/app.py) around the emulator
     (every flag of ``sim`` is in ``config``)."""
+    if config.view.teleop and config.sim.drive == "patrol":  # the page drives, not the patrol
+        config = replace(config, sim=replace(config.sim, drive="zenoh"))
     return run_command("tb3-bridge sim", config, _sim)
 
 

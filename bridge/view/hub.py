@@ -15,11 +15,13 @@ import contextlib
 import logging
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.config import BridgeConfig, ViewSettings, parse_endpoint
 from bridge.view.feed import Feed, ZenohSource
-from bridge.view.server import Commands, build_app
+
+if TYPE_CHECKING:  # the page's server (aiohttp) is imported only when a view starts
+    from bridge.view.server import Commands
 
 __all__ = ["ViewError", "ViewHub", "ZenohCommands", "start_views", "zenoh_attach"]
 
@@ -29,7 +31,7 @@ START_TIMEOUT_S = 20.0
 WEB_DEFAULT_PORT = 8080
 FOXGLOVE_DEFAULT_PORT = 8765
 
-Attach = Callable[[Feed, asyncio.AbstractEventLoop], Commands]
+Attach = Callable[[Feed, asyncio.AbstractEventLoop], "Commands"]
 
 
 class ViewError(RuntimeError):
@@ -150,6 +152,8 @@ class ViewHub:
     async def _serve(self) -> None:
         from aiohttp import web
 
+        from bridge.view.server import build_app
+
         self._stop = asyncio.Event()
         self.feed = feed = Feed()
         self.commands = commands = self.attach(feed, asyncio.get_running_loop())
@@ -174,7 +178,9 @@ class ViewHub:
                     raise ViewError(f"--view {host}:{port}: {exc.strerror or exc}") from exc
                 bound = runner.addresses[0][1] if runner.addresses else port
                 shown = f"[{host}]" if ":" in host else host
-                teleop = "teleop on" if self.settings.teleop else "teleop off (--view-teleop)"
+                teleop = (
+                    "teleop on" if self.settings.teleop else "teleop off; --view-teleop to drive"
+                )
                 self.lines.append(f"live view: http://{shown}:{bound}/  ({teleop})")
             if self.foxglove is not None:
                 from bridge.view.foxglove import FoxgloveOutput
