@@ -145,7 +145,7 @@ def percentiles(
     0.01 (linear interpolation between ranks, as numpy.percentile's default); every value
     None when there is no data."""
     data = sorted(float(v) * scale for v in values)
-    out: dict[str, float | None] = {f"p{p}": None for p in ps} | {"max": None}
+    out: dict[str, float | None] = dict.fromkeys([*(f"p{p}" for p in ps), "max"])
     if not data:
         return out
     for p in ps:

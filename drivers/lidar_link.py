@@ -5,6 +5,11 @@ assembler and their commands. The supervision is the same for both: a port that 
 or vanishes is reopened with exponential backoff; a stream that stops (no valid packet for
 ``stall_timeout_s``) gets the driver's stall hook (the LDS-01 re-sends 'b'); scans go to a
 plain callback whose exceptions are counted, never allowed to kill the driver.
+
+Health (drivers/health.py, as every device reports it): ``rate_hz`` counts revolutions over
+the last 2 s and decays when they stop; a lidar that is connected but delivered no revolution
+for ``STALL_AFTER_S`` (0.5 s, 2.5 LDS-01 revolutions) shows ``stalled`` with rate 0 and says so
+in ``last_error``, within 1 s of its last scan.
 """
 
 from __future__ import annotations
@@ -13,10 +18,10 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any, Protocol, TypeVar
 
+from drivers.health import Backoff, RateEstimator
 from drivers.scan import Scan
 from drivers.serial_io import SerialLink, SerialLinkError, open_serial
 
@@ -76,12 +81,15 @@ class SerialLidarDriver:
         self._run_task: asyncio.Task[Any] | None = None
         self._bytes_in = 0  # of links already closed
         self._done = asyncio.Event()
-        self._scan_times: deque[float] = deque(maxlen=32)
+        self._rate = RateEstimator()
+        self._opened_at = 0.0  # monotonic time of the current port's opening
+        self._stalled = False
         self._stats: dict[str, Any] = {
             "connects": 0,
             "reconnects": 0,
             "open_failures": 0,
-            "stalls": 0,
+            "stalls": 0,  # no valid packet for stall_timeout_s: the stall hook ran
+            "stalled_episodes": 0,  # connected, no revolution for STALL_AFTER_S
             "scans": 0,
             "callback_errors": 0,
             "last_error": None,
@@ -109,22 +117,21 @@ class SerialLidarDriver:
         """Serve the lidar until :meth:`stop` (or cancellation). Never raises for device trouble."""
         self._run_task = asyncio.current_task()
         self._done.clear()
-        backoff = self.backoff_s[0]
+        backoff = Backoff(*self.backoff_s)
         try:
             while not self._stop.is_set():
                 try:
                     link = await open_serial(self.path, self.baudrate)
                 except SerialLinkError as exc:
                     self._note_error(exc, "open_failures")
-                    await self._sleep_unless_stopped(backoff)
-                    backoff = min(backoff * 2, self.backoff_s[1])
+                    await self._sleep_unless_stopped(backoff.next())
                     continue
-                backoff = self.backoff_s[0]
+                backoff.reset()
                 self._stats["connects"] += 1
                 self._stats["reconnects"] = self._stats["connects"] - 1
                 await self._serve(link)
                 if not self._stop.is_set():
-                    await self._sleep_unless_stopped(backoff)
+                    await self._sleep_unless_stopped(backoff.next())
         finally:
             self._run_task = None
             self._done.set()
@@ -140,20 +147,32 @@ class SerialLidarDriver:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._done.wait(), 2.0)
 
+    @property
+    def stalled(self) -> bool:
+        """Connected, but no revolution for STALL_AFTER_S (since the last one or the opening)."""
+        return self.connected and self._rate.stalled(since=self._opened_at)
+
+    def _update_stall(self) -> None:
+        stalled = self.stalled
+        if stalled and not self._stalled:
+            self._stats["stalled_episodes"] += 1
+            quiet = self._rate.silence_s()
+            since = f"{quiet:.1f} s" if quiet is not None else "the port opened"
+            self._stats["last_error"] = f"stalled: no revolution for {since}"
+        self._stalled = stalled
+
     def status(self) -> dict[str, Any]:
-        """Health: connected, port, reconnects, stalls, scan rate, error counters."""
-        times = self._scan_times
-        rate = (
-            (len(times) - 1) / (times[-1] - times[0])
-            if len(times) > 1 and times[-1] > times[0]
-            else 0.0
-        )
+        """Health: connected, stalled, port, reconnects, stalls, scan rate, error counters."""
+        self._update_stall()
         link = self._link
+        silence = self._rate.silence_s()
         return {
             "port": self.path,
             "connected": self.connected,
+            "stalled": self.stalled,
             **self._stats,
-            "rate_hz": rate,
+            "rate_hz": round(self._rate.rate_hz(), 2) if self.connected else 0.0,
+            "silence_s": round(silence, 3) if silence is not None else None,
             "rpm": self.latest_scan.rpm if self.latest_scan is not None else 0.0,
             "bytes_in": self._bytes_in + (link.counters.bytes_in if link is not None else 0),
             **self._protocol_status(),
@@ -182,6 +201,9 @@ class SerialLidarDriver:
     async def _serve(self, link: SerialLink) -> None:
         self._link = link
         self._reset_stream()
+        self._opened_at = time.monotonic()
+        self._rate.reset()
+        self._stalled = False
         loop = asyncio.get_running_loop()
         last_valid = loop.time()
         try:
@@ -194,6 +216,7 @@ class SerialLidarDriver:
                     if packets:
                         last_valid = now
                     self._deliver(scans)
+                self._update_stall()
                 if now - last_valid > self.stall_timeout_s:
                     self._stats["stalls"] += 1
                     self._deliver(self._flush())
@@ -226,7 +249,8 @@ class SerialLidarDriver:
         for scan in scans:
             self.latest_scan = scan
             self._stats["scans"] += 1
-            self._scan_times.append(time.monotonic())
+            self._rate.tick()
+            self._stalled = False
             if self.on_scan is None:
                 continue
             try:

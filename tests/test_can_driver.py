@@ -203,6 +203,23 @@ async def test_dropped_corrupt_repeated_and_short_frames_are_counted_and_dropped
 
 
 @pytest.mark.timeout(30)
+async def test_a_gap_shorter_than_the_deadman_keeps_the_source_ready() -> None:
+    """15 missed 20 ms periods (a loaded machine, a busy bus) are not a fault: commands go on."""
+    async with rig() as (_robot, sim, driver):
+        await until(lambda: driver.ready, what="encoders up")
+        sim.silent = True
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            assert driver.ready, driver.status()
+            await asyncio.sleep(0.01)
+        sim.silent = False
+        n = driver.counters.samples
+        await until(lambda: driver.counters.samples > n + 5, what="samples again")
+        c = driver.status()["counters"]
+        assert c["stalls"] == 0 and c["connects"] == 1 and driver.ready, c
+
+
+@pytest.mark.timeout(30)
 async def test_a_stalled_bus_is_reported_and_recovers() -> None:
     async with rig() as (robot, sim, driver):
         await until(lambda: driver.ready, what="encoders up")

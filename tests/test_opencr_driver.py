@@ -18,7 +18,9 @@ from pathlib import Path
 
 import pytest
 from wheel_helpers import (
+    Muting,
     assert_pose_close,
+    check_stall_and_jitter,
     drive_and_compare,
     drive_script,
     relative_pose,
@@ -514,3 +516,14 @@ async def test_emulator_port_vanishes_mid_run_and_comes_back(tmp_path: Path) -> 
             truth = await drive_and_compare(emu, driver, odoms, [(0.1, 0.5, 1.5)])
             assert driver.status()["reconnects"] >= 1 and failures >= 1
     assert_pose_close(odoms[-1], truth)
+
+
+@pytest.mark.timeout(60)
+async def test_silence_shorter_than_the_deadman_is_tolerated_longer_is_a_stall(
+    tmp_path: Path,
+) -> None:
+    muting = Muting()
+    async with emulated(tmp_path):
+        driver = OpenCRDriver(str(tmp_path / "opencr"), client_factory=muting)
+        async with running(driver):
+            await check_stall_and_jitter(driver, muting)

@@ -16,7 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from wheel_helpers import assert_pose_close, drive_and_compare, running, wait_for
+from wheel_helpers import (
+    Muting,
+    assert_pose_close,
+    check_stall_and_jitter,
+    drive_and_compare,
+    running,
+    wait_for,
+)
 
 from drivers.dynamixel.client import PingInfo
 from drivers.samples import OdometrySample
@@ -228,3 +235,14 @@ async def test_wrong_motors_are_a_fatal_clear_error(models: dict[int, int]) -> N
         await asyncio.wait_for(driver.run(), 5)
     assert not client.writes  # nothing written to motors we do not know
     assert driver.status()["last_error"]
+
+
+@pytest.mark.timeout(60)
+async def test_silence_shorter_than_the_deadman_is_tolerated_longer_is_a_stall(
+    tmp_path: Path,
+) -> None:
+    muting = Muting()
+    async with emulated(tmp_path):
+        driver = XL430Driver(str(tmp_path / "motors"), client_factory=muting)
+        async with running(driver):
+            await check_stall_and_jitter(driver, muting)
