@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge import cli
+from bridge import cli, cli_options
 from bridge.config import BridgeConfig
 
 pytestmark = pytest.mark.timeout(60)
@@ -242,7 +242,7 @@ def test_a_command_is_one_table_entry(monkeypatch: pytest.MonkeyPatch) -> None:
         cli.Command(
             "tb3_hello_command:main",
             "say hello",
-            lambda p: (p.add_argument("--name", default="world"), cli._zenoh_options(p)),
+            lambda p: (p.add_argument("--name", default="world"), cli_options.zenoh_options(p)),
         ),
     )
     assert cli.main(["hello", "--name", "tb3", "--zenoh-connect", "tcp/127.0.0.1:7447"]) == 0
