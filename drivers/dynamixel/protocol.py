@@ -235,7 +235,7 @@ def encode_packet(id: int, instruction: int, params: bytes = b"", *, stuff: bool
 
 
 def encode_status(id: int, error: int = 0, data: bytes = b"") -> bytes:
-    """A status packet from device ``id``: ERR byte then ``data`` (stuffed, as D2A does, §1.4)."""
+    """A status packet from device ``id``: ERR byte then ``data`` (stuffed, as D2A does, §4)."""
     if not 0 <= error <= 0xFF:
         raise ValueError(f"status error byte must be 0..255, got {error}")
     return encode_packet(id, Instruction.STATUS, bytes((error,)) + bytes(data))
@@ -363,7 +363,7 @@ def bulk_read(requests: Iterable[tuple[int, int, int]]) -> bytes:
 
 
 def fast_bulk_read(requests: Iterable[tuple[int, int, int]]) -> bytes:
-    """Fast Bulk Read; its parameter layout is assumed to be Bulk Read's (UNCONFIRMED, §1.5)."""
+    """Fast Bulk Read; its parameter layout is assumed to be Bulk Read's (UNCONFIRMED, §5)."""
     return encode_packet(BROADCAST_ID, Instruction.FAST_BULK_READ, _bulk_read_params(requests))
 
 
@@ -404,7 +404,7 @@ class PacketDecoder:
     status) and at most ``max_buffer - 7``. Any failure, including a CRC mismatch, drops one byte
     and searches again, so a real packet hidden inside a broken one is still found. Parameters
     are unstuffed after the CRC check, except in a status from 0xFE (Fast Sync Read, which is not
-    stuffed, §1.4); unstuffed parameters (Python SDK) decode too.
+    stuffed, §4); unstuffed parameters (Python SDK) decode too.
 
     Bounded: between calls the buffer holds at most one incomplete packet (``max_buffer`` bytes)
     and at most ``max_pending`` decoded packets wait; older ones are dropped and counted.
