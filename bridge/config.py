@@ -294,7 +294,7 @@ class BridgeConfig:
             if getattr(self, name):
                 try:
                     _estimator_sections()[name](**getattr(self, name))
-                except (TypeError, ValueError) as exc:
+                except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: a huge int
                     raise ConfigError(f"[{name}]: {exc}") from exc
 
 
@@ -362,7 +362,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
             doc = tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"config file {path} not found") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # TOMLDecodeError, bad UTF-8, a
+        # 5000-digit integer (ValueError) or arrays nested thousands deep (found by fuzzing)
         raise ConfigError(f"config file {path}: {exc}") from exc
     flat: dict[str, Any] = {}
     for key, value in doc.items():
@@ -385,7 +386,7 @@ def _coerce(cls: type, dotted: str, value: Any) -> Any:
     hint = hints[name]
     try:
         return _convert(hint, value, dotted)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: float(10**400)
         raise ConfigError(f"{dotted}: {exc}") from exc
 
 

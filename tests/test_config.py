@@ -88,6 +88,26 @@ def test_bad_toml_values_name_the_culprit(tmp_path: Path, text: str, needle: str
     assert needle in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        (b"namespace = '\xff\xfe'\n", "bridge.toml"),  # not UTF-8
+        (b"[sim]\nseed = " + b"9" * 5000 + b"\n", "bridge.toml"),  # tomllib: ValueError
+        (b"namespace = " + b"[" * 5000 + b"\n", "bridge.toml"),  # tomllib: RecursionError
+        (b"[sim]\nduration = " + b"9" * 400 + b"\n", "sim.duration"),  # float(): OverflowError
+        (b"[sim]\nstart_pose = [1, 2, " + b"9" * 400 + b"]\n", "sim.start_pose"),
+        (b"[beam_model]\nz_hit = " + b"9" * 400 + b"\n", "[beam_model]"),
+    ],
+)
+def test_hostile_toml_files_are_config_errors(tmp_path: Path, data: bytes, needle: str) -> None:
+    # found by benchmarks/fuzz_all.py: each escaped as something other than ConfigError
+    toml = tmp_path / "bridge.toml"
+    toml.write_bytes(data)
+    with pytest.raises(ConfigError) as err:
+        load_config("run", {}, toml)
+    assert needle in str(err.value)
+
+
 def test_missing_config_file() -> None:
     with pytest.raises(ConfigError, match="not found"):
         load_config("run", {}, "/nonexistent/bridge.toml")
