@@ -69,11 +69,12 @@ def _stamp(m: Any, t: float) -> Any:
     return m.Timestamp.from_epoch_secs(t)
 
 
+def _quaternion(m: Any, yaw: float) -> Any:
+    return m.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+
 def _pose(m: Any, x: float, y: float, yaw: float) -> Any:
-    return m.Pose(
-        position=m.Vector3(x=x, y=y, z=0.0),
-        orientation=m.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
-    )
+    return m.Pose(position=m.Vector3(x=x, y=y, z=0.0), orientation=_quaternion(m, yaw))
 
 
 def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, ...]:
@@ -254,14 +255,13 @@ class FoxgloveOutput:
         m = self.m
         transforms = []
         for parent, child, (x, y, yaw) in links:
-            p = _pose(m, x, y, yaw)
             transforms.append(
                 m.FrameTransform(
                     timestamp=_stamp(m, t),
                     parent_frame_id=r.frame(parent),
                     child_frame_id=r.frame(child),
-                    translation=p.position,
-                    rotation=p.orientation,
+                    translation=m.Vector3(x=x, y=y, z=0.0),
+                    rotation=_quaternion(m, yaw),
                 )
             )
         r.tf.log(m.FrameTransforms(transforms=transforms), log_time=int(t * 1e9))

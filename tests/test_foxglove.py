@@ -1,0 +1,156 @@
+"""--foxglove: a Foxglove WebSocket client subscribes to every channel and decodes each message
+with the schema the server advertised (tests/foxglove_client.py speaks the documented protocol).
+
+The first test feeds the views the JSON payloads the bridge publishes (bridge/net/payloads.py)
+in-process; the second runs ``tb3-bridge sim --foxglove`` as a user would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("foxglove", reason="the Foxglove SDK (pip install 'tb3-bridge[foxglove]')")
+pytest.importorskip("google.protobuf", reason="protobuf decodes the advertised schemas")
+
+from bridge.config import ViewSettings  # noqa: E402
+from bridge.net import payloads  # noqa: E402
+from bridge.view.feed import Feed  # noqa: E402
+from bridge.view.foxglove import TOPICS  # noqa: E402
+from bridge.view.hub import ViewHub  # noqa: E402
+from estimator.maps import builtin_map_path, load_map  # noqa: E402
+from tests.foxglove_client import collect  # noqa: E402
+
+LIVE_TOPICS = {"/scan", "/amcl_pose", "/particlecloud", "/tf", "/ground_truth", "/status", "/map"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class NoCommands:
+    def initialpose(self, ns: str, doc: dict[str, Any]) -> None:
+        raise ValueError("no commands in this test")
+
+    cmd_vel = control = initialpose  # type: ignore[assignment]
+
+    def state(self) -> None:
+        return None
+
+
+def _feed_bridge_payloads(feed: Feed, stop: float) -> None:
+    """What a bridge at (1, 2, 90°) publishes, on the view's loop."""
+    t = time.time()
+    scan = SimpleNamespace(
+        stamp=t, frame_id="base_scan", angle_min=0.0, angle_increment=math.radians(1),
+        time_increment=1e-3, scan_time=0.2, range_min=0.12, range_max=3.5,
+        ranges=np.r_[np.full(359, 1.25), np.nan], intensities=np.zeros(360),
+    )  # fmt: skip
+    cov = np.diag([0.01, 0.01, 0, 0, 0, 0.02]).ravel()
+    parts = np.tile([1.0, 2.0, math.pi / 2], (50, 1))
+    feed.robot("tb3", True)
+    feed.push("tb3", "status", payloads.encode_status({"model": "burger", "devices": {}}))
+    feed.push("tb3", "odom", payloads.encode_odom(t, 0.5, 0.0, 0.0, 0.0, 0.0))
+    feed.push("tb3", "scan", payloads.encode_scan(scan))
+    feed.push("tb3", "pose", payloads.encode_pose(t, 1.0, 2.0, math.pi / 2, cov, 1))
+    feed.push("tb3", "particles", payloads.encode_particles(t, parts, np.ones(50)))
+    feed.push("tb3", "truth", payloads.encode_ground_truth(t, 1.01, 2.0, math.pi / 2))
+    if time.monotonic() < stop:
+        asyncio.get_running_loop().call_later(0.1, _feed_bridge_payloads, feed, stop)
+
+
+def test_every_channel_decodes_with_its_advertised_schema() -> None:
+    port = free_port()
+    hub = ViewHub(
+        ViewSettings(web="off", foxglove=f"127.0.0.1:{port}"),
+        mode="sim",
+        grid=load_map(builtin_map_path("turtlebot3_world")),
+        attach=lambda feed, loop: NoCommands(),
+        web_default=None,
+    )
+    lines = hub.start()
+    try:
+        assert any(f"ws://127.0.0.1:{port}" in line for line in lines)
+        assert hub.feed is not None
+        hub.call(_feed_bridge_payloads, hub.feed, time.monotonic() + 20)
+        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", LIVE_TOPICS, 1, timeout=20))
+    finally:
+        hub.stop()
+    schemas = {ch["topic"]: ch["schemaName"] for ch in got.channels.values()}
+    assert schemas["/scan"] == "foxglove.LaserScan"
+    assert schemas["/map"] == "foxglove.Grid"
+    assert schemas["/particlecloud"] == "foxglove.PosesInFrame"
+    assert schemas["/amcl_pose"] == "foxglove.PoseInFrame"
+    assert schemas["/tf"] == "foxglove.FrameTransforms"
+    scan = got.by_topic["/scan"][0][1]
+    assert scan.frame_id == "base_scan" and len(scan.ranges) == 360
+    assert scan.ranges[0] == pytest.approx(1.25) and math.isinf(scan.ranges[-1])
+    pose = got.by_topic["/amcl_pose"][0][1]
+    assert pose.frame_id == "map" and (pose.pose.position.x, pose.pose.position.y) == (1.0, 2.0)
+    assert pose.pose.orientation.z == pytest.approx(math.sin(math.pi / 4))
+    assert len(got.by_topic["/particlecloud"][0][1].poses) == 50
+    grid = got.by_topic["/map"][0][1]
+    assert grid.frame_id == "map" and grid.cell_stride == 4
+    assert [f.name for f in grid.fields] == ["red", "green", "blue", "alpha"]
+    assert len(grid.data) == grid.row_stride * (len(grid.data) // grid.row_stride)
+    links = {
+        (t.parent_frame_id, t.child_frame_id): t
+        for _, msg in got.by_topic["/tf"]
+        for t in msg.transforms
+    }
+    assert {("map", "odom"), ("odom", "base_footprint"), ("base_footprint", "base_scan")} <= set(
+        links
+    )
+    # map → odom ∘ odom → base_footprint is the estimate: (0.5, 0) in odom is (1, 2) in map
+    m_o = links[("map", "odom")]
+    assert m_o.translation.x == pytest.approx(1.0) and m_o.translation.y == pytest.approx(1.5)
+    assert links[("base_footprint", "base_scan")].translation.x == pytest.approx(-0.032)
+    assert got.by_topic["/status"][0][1]["model"] == "burger"
+    assert set(TOPICS.values()) == LIVE_TOPICS | {"/tf"}
+
+
+def _wait_line(proc: subprocess.Popen[str], needle: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if needle in line:
+            return line
+        if not line and proc.poll() is not None:
+            break
+    raise AssertionError(f"{needle!r} not printed by the sim")
+
+
+@pytest.mark.timeout(120)
+def test_sim_serves_foxglove_with_the_recordings_topics(tmp_path: Any) -> None:
+    port = free_port()
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "sim", "--view", "off",
+         "--foxglove", f"127.0.0.1:{port}", "--zenoh-multicast", "off", "--duration", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )  # fmt: skip
+    try:
+        _wait_line(proc, f"ws://127.0.0.1:{port}", 30)
+        topics = LIVE_TOPICS
+        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", topics, 2, timeout=60))
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    est = got.by_topic["/amcl_pose"][-1][1].pose.position
+    truth = got.by_topic["/ground_truth"][-1][1].pose.position
+    assert math.hypot(est.x - truth.x, est.y - truth.y) < 0.5  # the sim localizes
+    frames = {t.child_frame_id for _, m in got.by_topic["/tf"] for t in m.transforms}
+    assert frames == {"odom", "base_footprint", "base_scan"}
