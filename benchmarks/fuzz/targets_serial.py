@@ -1,0 +1,343 @@
+"""The lidar codecs (LDS-01, LDS-02) with their revolution assemblers, and the CAN profile.
+
+Lidar checks, after every input: the codec's buffer holds less than one packet once drained
+(and never more than ``max_buffer``); every byte fed is accounted for, as a byte of a decoded
+packet, a counted garbage byte, an overflow or a byte still buffered; the assembler holds a
+bounded number of readings; and a good packet sent after any junk is decoded. The lidar
+codecs document no error at all: they count.
+
+CAN (``can-tb3``: the shipped DBC, ``can-user``: a user DBC loaded through a JSON mapping):
+an input is a 4-byte little-endian arbitration word (bit 31: extended ID) and the payload.
+``CanCodec.decode`` may raise its documented CanProtocolError (counted); a frame it returns
+has the message's length and finite signals, and every call is counted exactly once.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import random
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from drivers.can.profile import CanCodec, CanProfile, CanProtocolError, crc8_j1850
+from fuzz.mutate import Field, Sample
+from fuzz.runner import Target, Violation
+
+__all__ = ["TARGETS", "lidar_module"]
+
+_RECOVERY_EVERY = 64
+
+
+def lidar_module(name: str) -> ModuleType:
+    """The module holding a lidar's codec: ``drivers.<name>`` or, once split, its codec module."""
+    for candidate in (f"drivers.{name}_codec", f"drivers.{name}.codec", f"drivers.{name}"):
+        try:
+            module = importlib.import_module(candidate)
+        except ModuleNotFoundError:
+            continue
+        if hasattr(module, f"{name.upper()}Codec"):
+            return module
+    raise ImportError(f"no codec module for {name}")
+
+
+lds01 = lidar_module("lds01")
+lds02 = lidar_module("lds02")
+
+
+# -- LDS-01 ----------------------------------------------------------------------------------
+def _lds01_repair(data: bytes, rng: random.Random) -> bytes:
+    """Fix checksum (a) of every 42-byte packet that starts on a multiple of 42."""
+    buf = bytearray(data)
+    size = lds01.PACKET_SIZE
+    for at in range(0, len(buf) - size + 1, size):
+        if buf[at] == lds01.SYNC:
+            buf[at + 40] = buf[at + 41] = lds01.checksum_a(buf[at : at + 40])
+    return bytes(buf)
+
+
+class LDS01Harness:
+    """One stream per checksum mode, inputs dealt round robin; packets into the assembler."""
+
+    def __init__(self) -> None:
+        self.codecs = [lds01.LDS01Codec(mode) for mode in ("count", "strict", "off")]
+        self.assemblers = [lds01.LDS01Assembler() for _ in self.codecs]
+        self.fed = [0, 0, 0]
+        self.t = 1_700_000_000.0
+        self.rng = random.Random(11)
+        self.n = 0
+        self.good = lds01.encode_packet(7, 3000, [500 + i for i in range(6)], [100] * 6)
+
+    def run(self, data: bytes) -> None:
+        self.n += 1
+        k = self.n % 3
+        self._feed(k, data)
+        if self.n % _RECOVERY_EVERY < 3:
+            got = self._feed(k, self.good * 3 + bytes((lds01.SYNC,)))
+            if not any(p.encode() == self.good for p in got):
+                raise Violation(f"{self.codecs[k].checksum}: a good packet after junk is lost")
+
+    def _feed(self, k: int, data: bytes) -> list[Any]:
+        codec, assembler = self.codecs[k], self.assemblers[k]
+        cut = self.rng.randrange(len(data) + 1)
+        packets = []
+        for piece in (data[:cut], data[cut:]):
+            codec.feed(piece)
+            self.fed[k] += len(piece)
+            for packet in codec:
+                packets.append(packet)
+                self.t += 1 / 300  # 60 packets a revolution at 300 rpm
+                for scan in assembler.add(packet, self.t):
+                    if len(scan.ranges) != lds01.READINGS_PER_REVOLUTION:
+                        raise Violation(f"a scan of {len(scan.ranges)} beams")
+        c = codec.counters
+        if codec.buffered > lds01.PACKET_SIZE:
+            raise Violation(f"{codec.checksum}: {codec.buffered} bytes left after draining")
+        counted = lds01.PACKET_SIZE * c.packets + c.garbage_bytes + c.overflows + codec.buffered
+        if counted != self.fed[k]:
+            raise Violation(f"{codec.checksum}: {self.fed[k]} bytes fed, {counted} accounted for")
+        if len(assembler._packets) > lds01.PACKETS_PER_REVOLUTION:
+            raise Violation(f"the assembler holds {len(assembler._packets)} packets")
+        return packets
+
+    def counted(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for codec in self.codecs:
+            c = codec.counters
+            for kind in ("checksum_errors", "dropped_packets", "garbage_bytes", "overflows"):
+                out[f"{codec.checksum}.{kind}"] = getattr(c, kind)
+        return out
+
+
+def _lds01_samples() -> list[Sample]:
+    out = []
+    for index in (0, 1, 30, 58, 59):
+        for speed in (0, 3000, 0xFFFF):
+            ranges = [(index * 6 + j) * 10 for j in range(6)]
+            wire = lds01.encode_packet(index, speed, ranges, [j * 500 for j in range(6)])
+            out.append(
+                Sample(wire, sync=b"\xfa", fields=(Field(1, 1), Field(2, 2)), repair=_lds01_repair)
+            )
+    revolution = b"".join(lds01.encode_packet(n, 3000, [1000] * 6, [200] * 6) for n in range(60))
+    out.append(Sample(revolution, sync=b"\xfa", repair=_lds01_repair))
+    bad = bytearray(out[0].data)
+    bad[40] ^= 0xFF  # a checksum the sensor got wrong: count mode takes it when aligned
+    out.append(Sample(bytes(bad) + out[1].data, sync=b"\xfa", repair=_lds01_repair))
+    return out
+
+
+# -- LDS-02 ----------------------------------------------------------------------------------
+def _lds02_repair(data: bytes, rng: random.Random) -> bytes:
+    """Fix the CRC-8 of every 47-byte frame that starts on a multiple of 47."""
+    buf = bytearray(data)
+    size = lds02.FRAME_SIZE
+    for at in range(0, len(buf) - size + 1, size):
+        if buf[at] == lds02.HEADER:
+            buf[at + size - 1] = lds02.crc8(buf[at : at + size - 1])
+    return bytes(buf)
+
+
+# readings an assembler may hold: a revolution at the slowest rotation the codec lets through
+_LDS02_MAX_POINTS = 20_000
+
+
+class LDS02Harness:
+    def __init__(self) -> None:
+        self.codec = lds02.LDS02Codec()
+        self.assembler = lds02.LDS02Assembler()
+        self.fed = 0
+        self.t = 1_700_000_000.0
+        self.rng = random.Random(13)
+        self.n = 0
+        self.good = lds02.encode_frame(2160, 1000, [800] * 12, [200] * 12, 1900, 1234)
+
+    def run(self, data: bytes) -> None:
+        self.n += 1
+        self._feed(data)
+        if self.n % _RECOVERY_EVERY == 0:
+            got = self._feed(self.good * 2)
+            if not any(f.encode() == self.good for f in got):
+                raise Violation("a good frame after junk is lost")
+
+    def _feed(self, data: bytes) -> list[Any]:
+        codec, assembler = self.codec, self.assembler
+        cut = self.rng.randrange(len(data) + 1)
+        frames = []
+        for piece in (data[:cut], data[cut:]):
+            codec.feed(piece)
+            self.fed += len(piece)
+            for frame in codec:
+                frames.append(frame)
+                self.t += lds02.WIRE_TIME_S
+                for scan in assembler.add(frame, self.t):
+                    if len(scan.ranges) != 360:
+                        raise Violation(f"a scan of {len(scan.ranges)} beams")
+        c = codec.counters
+        if codec.buffered >= lds02.FRAME_SIZE:
+            raise Violation(f"{codec.buffered} bytes left after draining")
+        frames_bytes = lds02.FRAME_SIZE * (c.frames + c.implausible_frames)
+        counted = frames_bytes + c.garbage_bytes + c.overflows + codec.buffered
+        if counted != self.fed:
+            raise Violation(f"{self.fed} bytes fed, {counted} accounted for")
+        if len(assembler._angles) > _LDS02_MAX_POINTS:
+            raise Violation(f"the assembler holds {len(assembler._angles)} readings")
+        return frames
+
+    def counted(self) -> dict[str, int]:
+        c = self.codec.counters
+        return {
+            "crc_errors": c.crc_errors,
+            "implausible_frames": c.implausible_frames,
+            "garbage_bytes": c.garbage_bytes,
+            "overflows": c.overflows,
+        }
+
+
+def _lds02_samples() -> list[Sample]:
+    out = []
+    fields = (Field(1, 1), Field(2, 2), Field(4, 2), Field(42, 2), Field(44, 2))
+    for start in (0, 1000, 35000, 35900):
+        for speed in (0, 2160, 0xFFFF):
+            end = (start + 1100) % 36000
+            wire = lds02.encode_frame(speed, start, [500] * 12, [100] * 12, end, start // 10)
+            out.append(Sample(wire, sync=b"\x54", fields=fields, repair=_lds02_repair))
+    alt = lds02.encode_frame(2160, 500, [0] * 12, [0] * 12, 1500, 7, lds02.VER_LEN_ALT)
+    out.append(Sample(alt, sync=b"\x54", fields=fields, repair=_lds02_repair))
+    revolution = b"".join(
+        lds02.encode_frame(2160, a, [900] * 12, [150] * 12, (a + 1100) % 36000, a // 100)
+        for a in range(0, 36000, 1140)
+    )
+    out.append(Sample(revolution, sync=b"\x54", repair=_lds02_repair))
+    return out
+
+
+# -- CAN -------------------------------------------------------------------------------------
+_EXTENDED = 0x8000_0000
+
+# A user's DBC unlike the shipped one: an extended ID, big-endian (Motorola) signals, a 6-byte
+# frame, a value table, and no E2E signals; mapped through JSON as docs/can.md describes.
+_USER_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: DRIVE HOST
+BO_ 2566848513 LEFT_AXIS: 6 DRIVE
+ SG_ Count : 7|32@0- (1,0) [-2147483648|2147483647] "count" HOST
+ SG_ Rpm : 39|16@0- (0.1,0) [-3276.8|3276.7] "rpm" HOST
+BO_ 2566848514 RIGHT_AXIS: 6 DRIVE
+ SG_ Count : 7|32@0- (1,0) [-2147483648|2147483647] "count" HOST
+ SG_ Rpm : 39|16@0- (0.1,0) [-3276.8|3276.7] "rpm" HOST
+BO_ 1281 DRIVE_CMD: 5 HOST
+ SG_ V : 0|16@1- (0.001,0) [-1|1] "m/s" DRIVE
+ SG_ W : 16|16@1- (0.001,0) [-3|3] "rad/s" DRIVE
+ SG_ Mode : 32|8@1+ (1,0) [0|3] "" DRIVE
+VAL_ 1281 Mode 0 "idle" 1 "drive" 2 "brake" ;
+"""
+_USER_MAPPING = {
+    "dbc": "drive.dbc",
+    "left_frame": "LEFT_AXIS",
+    "right_frame": "RIGHT_AXIS",
+    "ticks_signal": "Count",
+    "velocity_signal": "Rpm",
+    "ticks_per_rev": 8192,
+    "velocity_to_rad_s": 2 * math.pi / 60,
+    "right_sign": -1,
+    "command_frame": "DRIVE_CMD",
+    "linear_signal": "V",
+    "angular_signal": "W",
+    "heartbeat_frame": None,
+    "torque_frame": None,
+    "status_frame": None,
+    "ground_truth_frame": None,
+}
+
+
+def _frame_input(arbitration_id: int, data: bytes, extended: bool) -> bytes:
+    return (arbitration_id | (_EXTENDED if extended else 0)).to_bytes(4, "little") + data
+
+
+def _can_repair(data: bytes, rng: random.Random) -> bytes:
+    """Refresh the E2E CRC (byte 7 of the shipped profile's 8-byte frames, docs/can.md)."""
+    if len(data) != 12:
+        return data
+    ident = int.from_bytes(data[:4], "little") & 0xFFFF
+    payload = bytearray(data[4:])
+    payload[7] = crc8_j1850(ident.to_bytes(2, "little") + bytes(payload[:7]))
+    return data[:4] + bytes(payload)
+
+
+class CanHarness:
+    def __init__(self, profile: CanProfile) -> None:
+        self.codec = CanCodec(profile)
+        self.calls = 0
+
+    def run(self, data: bytes) -> None:
+        word = int.from_bytes(data[:4].ljust(4, b"\x00"), "little")
+        arbitration_id, extended = word & 0x1FFF_FFFF, bool(word & _EXTENDED)
+        payload = data[4:]
+        self.calls += 1
+        try:
+            frame = self.codec.decode(arbitration_id, payload, is_extended_id=extended)
+        finally:
+            c = self.codec.counters
+            if c.frames + c.unknown_ids + c.rejected != self.calls:
+                raise Violation(f"{self.calls} frames decoded, {c.as_dict()} counted")
+        if frame is None:
+            return
+        msg = self.codec.message(frame.name)
+        if frame.arbitration_id != arbitration_id or len(frame.data) != msg.length:
+            raise Violation(f"{frame!r} does not match its DBC message")
+        for name, value in frame.signals.items():
+            if not math.isfinite(float(value)):
+                raise Violation(f"{frame.name}.{name} = {value}")
+
+    def counted(self) -> dict[str, int]:
+        return {"unknown_ids": self.codec.counters.unknown_ids}  # the rest raise, and are tallied
+
+
+def _can_samples(codec: CanCodec, repair: bool) -> list[Sample]:
+    out = []
+    for msg in codec.db.messages:
+        for fraction in (0.0, 0.25, 1.0):
+            values = {}
+            for s in msg.signals:
+                lo = s.minimum if s.minimum is not None else 0
+                hi = s.maximum if s.maximum is not None else 0
+                values[s.name] = lo + (hi - lo) * fraction
+            _, data = codec.encode(msg.name, values)
+            wire = _frame_input(msg.frame_id, data, msg.is_extended_frame)
+            out.append(
+                Sample(
+                    wire, fields=(Field(0, 4), Field(10, 1)), repair=_can_repair if repair else None
+                )
+            )
+    return out
+
+
+def _build_can_tb3(workdir: Path) -> tuple[CanHarness, list[Sample]]:
+    profile = CanProfile()
+    return CanHarness(profile), _can_samples(CanCodec(profile), repair=True)
+
+
+def _build_can_user(workdir: Path) -> tuple[CanHarness, list[Sample]]:
+    (workdir / "drive.dbc").write_text(_USER_DBC)
+    (workdir / "drive.json").write_text(json.dumps(_USER_MAPPING))
+    profile = CanProfile.load(workdir / "drive.json")
+    return CanHarness(profile), _can_samples(CanCodec(profile), repair=False)
+
+
+def _build_lds01(workdir: Path) -> tuple[LDS01Harness, list[Sample]]:
+    return LDS01Harness(), _lds01_samples()
+
+
+def _build_lds02(workdir: Path) -> tuple[LDS02Harness, list[Sample]]:
+    return LDS02Harness(), _lds02_samples()
+
+
+TARGETS = (
+    Target("lds01", "byte", (), _build_lds01, max_size=600),
+    Target("lds02", "byte", (), _build_lds02, max_size=600),
+    Target("can-tb3", "byte", (CanProtocolError,), _build_can_tb3, max_size=80),
+    Target("can-user", "byte", (CanProtocolError,), _build_can_user, max_size=80),
+)
