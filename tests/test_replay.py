@@ -12,18 +12,16 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from bridge.cli import main as cli_main
+from bridge.logs.poses import PoseTrack, read_poses_csv, write_poses_csv
 from bridge.logs.readers import LogScan, RobotLog
 from bridge.logs.record import Recorder
 from bridge.offline.replay import (
-    PoseTrack,
     Progress,
     ReplayError,
     ReplayOptions,
     check_initial_pose,
-    read_poses_csv,
     replay_log,
     scan_fit,
-    write_poses_csv,
 )
 from drivers.samples import OdometrySample
 from drivers.scan import Scan

@@ -24,7 +24,7 @@ from typing import IO, Any, Literal
 
 import numpy as np
 
-from bridge.logs.poses import PoseTrack, read_poses_csv, write_poses_csv
+from bridge.logs.poses import PoseTrack
 from bridge.logs.readers import LogScan, RobotLog
 from bridge.net.payloads import InitialPoseCommand
 from bridge.service.localizer import Localizer, cov3_from_ros
@@ -38,17 +38,14 @@ __all__ = [
     "DEFAULT_BEAMS",
     "DEFAULT_INITIAL_STD",
     "FIT_RADIUS_M",
-    "PoseTrack",
     "Progress",
     "ReplayError",
     "ReplayOptions",
     "ReplayResult",
     "build_localizer",
     "check_initial_pose",
-    "read_poses_csv",
     "replay_log",
     "scan_fit",
-    "write_poses_csv",
 ]
 
 DEFAULT_BEAMS = 60  # BeamModel's own default (beams per scan, spread over the valid returns)
