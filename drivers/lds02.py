@@ -275,7 +275,9 @@ class LDS02Assembler:
     """Frames (with arrival times) → :class:`Scan` revolutions with their raw points.
 
     A revolution ends where the raw angle jumps back by more than 350° (§8), or when
-    more than a revolution's time passed between frames. The first revolution after a
+    more than a revolution's time passed between frames, or once it holds a second of
+    samples (MAX_POINTS: a sensor whose angle never wraps, e.g. a stalled one that keeps
+    sending speed-0 frames, must not grow it without bound). The first revolution after a
     (re)start is dropped unless it starts within the first frame's span of 0°.
 
     Binning (the ld08 LaserScan rules on a regular grid): beam b covers ROS angles within
@@ -289,6 +291,7 @@ class LDS02Assembler:
     """
 
     START_WINDOW_DEG = 12.0  # one frame spans ~10.3° at 6 Hz
+    MAX_POINTS = int(SAMPLE_RATE_HZ)  # 1 s of samples: any revolution at >= 1 Hz has fewer
 
     def __init__(self, *, frame_id: str = "base_scan") -> None:
         self.frame_id = frame_id
@@ -335,6 +338,8 @@ class LDS02Assembler:
             prev = angle
         self._append(frame, a, times, lo, POINTS_PER_FRAME)
         self._last = (a[-1], t)
+        if len(self._angles) >= self.MAX_POINTS:
+            out += self._close()
         return out
 
     def flush(self) -> list[Scan]:

@@ -188,6 +188,19 @@ def test_revolutions_split_on_the_angle_wrap() -> None:
     assert scans[1].stamp - scans[0].stamp == pytest.approx(360 / 2162, abs=2e-3)
 
 
+def test_a_stalled_sensor_cannot_grow_a_revolution_without_bound() -> None:
+    # found by benchmarks/fuzz_all.py: speed-0 frames at one angle are plausible, the angle
+    # never wraps, and the frames came faster than a revolution's time: held forever
+    asm = LDS02Assembler()
+    frame = LDS02Frame(0, 9000, (700,) * 12, (90,) * 12, 9000, 1)
+    scans = []
+    for k in range(2000):
+        scans += asm.add(frame, 1_700_000_000.0 + k * 0.004)
+        assert len(asm._angles) < LDS02Assembler.MAX_POINTS
+    assert len(scans) == 2000 * 12 // LDS02Assembler.MAX_POINTS - 1  # the first: a partial one
+    assert asm.counters.partial_revolutions == 1
+
+
 def test_leading_partial_revolution_is_dropped() -> None:
     scans, asm = assemble(frames_from(18000, 50))
     assert asm.counters.partial_revolutions == 1 and len(scans) == 1

@@ -139,8 +139,8 @@ def _lds02_repair(data: bytes, rng: random.Random) -> bytes:
     return bytes(buf)
 
 
-# readings an assembler may hold: a revolution at the slowest rotation the codec lets through
-_LDS02_MAX_POINTS = 20_000
+# readings an assembler may hold: one second of samples (a revolution at 1 Hz or faster)
+_LDS02_MAX_POINTS = int(lds02.SAMPLE_RATE_HZ) + lds02.POINTS_PER_FRAME
 
 
 class LDS02Harness:
@@ -210,6 +210,9 @@ def _lds02_samples() -> list[Sample]:
         for a in range(0, 36000, 1140)
     )
     out.append(Sample(revolution, sync=b"\x54", repair=_lds02_repair))
+    # a stalled sensor: speed 0 and the same angles, frame after frame (all plausible)
+    stalled = lds02.encode_frame(0, 9000, [700] * 12, [90] * 12, 9000, 1)
+    out.append(Sample(stalled * 40, sync=b"\x54", repair=_lds02_repair))
     return out
 
 
@@ -337,7 +340,7 @@ def _build_lds02(workdir: Path) -> tuple[LDS02Harness, list[Sample]]:
 
 TARGETS = (
     Target("lds01", "byte", (), _build_lds01, max_size=600),
-    Target("lds02", "byte", (), _build_lds02, max_size=600),
+    Target("lds02", "byte", (), _build_lds02, max_size=2048),
     Target("can-tb3", "byte", (CanProtocolError,), _build_can_tb3, max_size=80),
     Target("can-user", "byte", (CanProtocolError,), _build_can_user, max_size=80),
 )
