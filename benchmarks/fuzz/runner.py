@@ -175,7 +175,7 @@ def fuzz_target(
     n = 0
     with dog.armed():
         while n < inputs:
-            if not n & 63 and perf() > deadline:
+            if perf() > deadline:
                 break
             data = mutator.next()
             problem: str | None = None
