@@ -1,7 +1,10 @@
 """Fuzz every parser of the project with random and mutated inputs, and count what was tried.
 
     .venv/bin/python benchmarks/fuzz_all.py --inputs N [--seconds S] [--only NAME[,NAME]]
-                                            [--seed K] [--bound-s 1] [--json FILE]
+        [--structured-inputs N] [--structured-seconds S] [--seed K] [--bound-s 1] [--json FILE]
+
+``--inputs``/``--seconds`` apply to the byte-level codecs, and to the other (structured)
+parsers unless ``--structured-inputs``/``--structured-seconds`` say otherwise.
 
 Per parser: the inputs tried, inputs/s, the error types seen (the parser's documented errors,
 and the counters of the codecs, which count instead of raising), the slowest input, the RSS
@@ -62,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--inputs", type=int, default=10_000, help="inputs per parser")
     parser.add_argument("--seconds", type=float, default=float("inf"), help="time cap per parser")
+    parser.add_argument("--structured-inputs", type=int, help="inputs per structured parser")
+    parser.add_argument("--structured-seconds", type=float, help="time cap per structured parser")
     parser.add_argument("--only", action="append", help="parser names (comma-separated)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--bound-s", type=float, default=1.0, help="time bound per input")
@@ -95,10 +100,15 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         for target in targets:
+            structured = target.kind != "byte"
             result = fuzz_target(
                 target,
-                inputs=args.inputs,
-                seconds=args.seconds,
+                inputs=args.structured_inputs
+                if structured and args.structured_inputs
+                else args.inputs,
+                seconds=args.structured_seconds
+                if structured and args.structured_seconds
+                else args.seconds,
                 seed=args.seed,
                 workdir=workdir,
                 bound_s=args.bound_s,
