@@ -181,6 +181,8 @@ class ViewHub:
                 teleop = (
                     "teleop on" if self.settings.teleop else "teleop off; --view-teleop to drive"
                 )
+                if self.mode == "replay":
+                    teleop = "pause, step and speed on the page"
                 self.lines.append(f"live view: http://{shown}:{bound}/  ({teleop})")
             if self.foxglove is not None:
                 from bridge.view.foxglove import FoxgloveOutput

@@ -186,7 +186,6 @@ def build_app(
     feed.robot_listeners.append(state.robot_changed)
     static = resources.files("bridge.view") / "static"
     app = web.Application()
-    app["state"] = state
 
     async def index(request: web.Request) -> web.Response:
         return web.Response(
@@ -216,7 +215,11 @@ def build_app(
     app.router.add_get("/static/{name}", asset)
     app.router.add_get("/map.png", png)
     app.router.add_get("/stats.json", stats)
-    app.router.add_get("/ws", lambda request: _websocket(request, state))
+
+    async def websocket(request: web.Request) -> web.WebSocketResponse:
+        return await _websocket(request, state)
+
+    app.router.add_get("/ws", websocket)
     app.on_startup.append(lambda app: _start_stats(app, state))
     app.on_shutdown.append(lambda app: _close_clients(state))
     return app
@@ -231,7 +234,6 @@ async def _start_stats(app: web.Application, state: _State) -> None:
                 client.offer(("", "view"), text)
 
     task = asyncio.create_task(loop())
-    app["stats_task"] = task
 
     async def stop(app: web.Application) -> None:
         task.cancel()

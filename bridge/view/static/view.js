@@ -109,6 +109,7 @@ function hello(msg) {
   $("teleop").hidden = !S.teleop;
   $("teleop-off").hidden = S.teleop;
   $("replaybox").hidden = msg.mode !== "replay";
+  if (msg.mode === "replay") $("teleop-off").textContent = "A replay has no robot to drive.";
   if (msg.map && (!S.map || S.map.source !== msg.map.source)) {
     S.map = msg.map;
     const img = new Image();
