@@ -248,6 +248,25 @@ def test_a_user_dbc_with_a_json_mapping_and_no_e2e(tmp_path: Path) -> None:
     assert rx.decode(arbitration_id, data) is not None  # repeats are fine without a counter
 
 
+@pytest.mark.parametrize(
+    "mapping",
+    [
+        {"ticks_per_rev": "4096"},
+        {"max_counter_delta": None},
+        {"left_sign": True},
+        {"velocity_to_rad_s": "fast"},
+        {"dbc": 5},
+        {"left_frame": 7},
+        {"wheel_radius_m": [0.033]},
+    ],
+)
+def test_a_mapping_value_of_the_wrong_type_is_a_value_error(mapping: dict[str, object]) -> None:
+    # found by benchmarks/fuzz_all.py: TypeErrors escaped __post_init__ or went unnoticed
+    key = next(iter(mapping)).replace("dbc", "dbc_path")
+    with pytest.raises(ValueError, match=f"key '{key}' must be"):
+        CanProfile.from_mapping(mapping)
+
+
 def test_profile_errors_name_what_is_wrong(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown CAN profile keys"):
         CanProfile.from_mapping({"tick_per_rev": 1})

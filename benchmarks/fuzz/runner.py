@@ -106,8 +106,11 @@ def rss_mib() -> float:
 
 
 def _label(exc: BaseException) -> str:
-    tag = getattr(exc, "reason", None) or getattr(exc, "kind", None)
+    """The error's type, with the reason or counter the project's own errors carry."""
     name = type(exc).__name__
+    if type(exc).__module__ == "builtins":  # UnicodeDecodeError has a ``reason`` too
+        return name
+    tag = getattr(exc, "reason", None) or getattr(exc, "kind", None)
     return f"{name}:{tag}" if isinstance(tag, str) else name
 
 

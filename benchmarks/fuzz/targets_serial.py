@@ -330,6 +330,31 @@ def _build_can_user(workdir: Path) -> tuple[CanHarness, list[Sample]]:
     return CanHarness(profile), _can_samples(CanCodec(profile), repair=False)
 
 
+class CanProfileHarness:
+    """A JSON mapping file through ``CanProfile.load`` and ``CanCodec`` (documented: ValueError)."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.dir = workdir / "can-profile"
+        self.dir.mkdir(exist_ok=True)
+        (self.dir / "drive.dbc").write_text(_USER_DBC)
+        self.path = self.dir / "profile.json"
+
+    def run(self, data: bytes) -> None:
+        self.path.write_bytes(data)
+        CanCodec(CanProfile.load(self.path))
+
+    def counted(self) -> dict[str, int]:
+        return {}
+
+
+def _build_can_profile(workdir: Path) -> tuple[CanProfileHarness, list[Sample]]:
+    shipped = {f: getattr(CanProfile(), f) for f in CanProfile.__dataclass_fields__}
+    shipped["dbc_path"] = str(shipped["dbc_path"])
+    docs = [_USER_MAPPING, shipped, {"ticks_per_rev": 4096, "max_counter_delta": 3}]
+    samples = [Sample(json.dumps(d, indent=1).encode(), sync=b"{", text=True) for d in docs]
+    return CanProfileHarness(workdir), samples
+
+
 def _build_lds01(workdir: Path) -> tuple[LDS01Harness, list[Sample]]:
     return LDS01Harness(), _lds01_samples()
 
@@ -343,4 +368,5 @@ TARGETS = (
     Target("lds02", "byte", (), _build_lds02, max_size=2048),
     Target("can-tb3", "byte", (CanProtocolError,), _build_can_tb3, max_size=80),
     Target("can-user", "byte", (CanProtocolError,), _build_can_user, max_size=80),
+    Target("can-profile", "structured", (ValueError,), _build_can_profile),
 )

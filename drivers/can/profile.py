@@ -30,6 +30,8 @@ from __future__ import annotations
 import functools
 import json
 import math
+import types
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -165,6 +167,12 @@ class CanProfile:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown CAN profile keys {unknown}; known: {sorted(known)}")
+        hints = typing.get_type_hints(cls)
+        for key, value in values.items():  # JSON may hold any type (found by fuzzing)
+            hint = hints[key]
+            if not _fits(hint, value):
+                kind = hint.__name__ if isinstance(hint, type) else str(hint)
+                raise ValueError(f"CAN profile key {key!r} must be {kind}, not {value!r}")
         if "dbc_path" in values:
             path = Path(values["dbc_path"])
             values["dbc_path"] = path if path.is_absolute() or base_dir is None else base_dir / path
@@ -181,6 +189,22 @@ class CanProfile:
         if not isinstance(doc, dict):
             raise ValueError(f"{p}: a CAN profile is a JSON object")
         return cls.from_mapping(doc, p.parent)
+
+
+def _fits(hint: Any, value: Any) -> bool:
+    """Whether a JSON value can stand for a field annotated ``hint`` (a bool is no number)."""
+    union = typing.get_origin(hint) in (typing.Union, types.UnionType)
+    for t in typing.get_args(hint) if union else (hint,):
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if (
+            (t is type(None) and value is None)
+            or (t is Path and isinstance(value, str | Path))
+            or (t is str and isinstance(value, str))
+            or (t is int and number and isinstance(value, int))
+            or (t is float and number)
+        ):
+            return True
+    return False
 
 
 # -- frames ----------------------------------------------------------------------------------------
