@@ -3,7 +3,8 @@
 Each ``--*-link`` becomes a symlink to the slave side of a PTY that any serial client
 (pyserial, the ROBOTIS DYNAMIXEL SDK, minicom, tb3-bridge run) opens as it would open
 /dev/ttyACM0. The robot moves only when commanded through its devices. SIGINT/SIGTERM
-stop it cleanly (links removed); a second signal forces the exit.
+stop it cleanly (links removed); a second signal forces the exit. With ``--link-dir DIR``
+it emulates a fleet in one world instead (firmware_sim.fleet, docs/firmware_sim.md).
 """
 
 from __future__ import annotations
@@ -14,16 +15,17 @@ import contextlib
 import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import zenoh
 
 from drivers.can.bus import parse_bus_spec
 from drivers.tb3_models import MODELS
-from firmware_sim import ground_truth
+from firmware_sim import fleet_cli, ground_truth
 from firmware_sim.dxl_slave import FaultSpec
 from firmware_sim.emulator import DEFAULT_START_POSE, EmulatedRobot, EmulatorConfig
+from firmware_sim.fleet import EmulatedFleet
 from firmware_sim.lidar_noise import LidarNoise
 from firmware_sim.robot import WheelNoise
 
@@ -180,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     from firmware_sim import raw_replay  # --replay-raw DIR: recorded bytes instead of emulation
 
     raw_replay.add_arguments(p)
+    fleet_cli.add_arguments(p)  # --link-dir DIR, --robots N...: a fleet in one world
     ground_truth.add_arguments(p)  # --zenoh-*: the true pose on NS/sim/ground_truth
     return p
 
@@ -210,8 +213,8 @@ def _has_device(config: EmulatorConfig) -> bool:
     )
 
 
-async def _run(config: EmulatorConfig, args: argparse.Namespace | None = None) -> None:
-    loop = asyncio.get_running_loop()
+def _install_stop(loop: asyncio.AbstractEventLoop) -> asyncio.Event:
+    """SIGINT/SIGTERM set the returned event; a second signal exits at once."""
     stop = asyncio.Event()
     signals = 0
 
@@ -224,6 +227,43 @@ async def _run(config: EmulatorConfig, args: argparse.Namespace | None = None) -
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal)
+    return stop
+
+
+async def _serve(
+    stop: asyncio.Event,
+    args: argparse.Namespace | None,
+    truths: Sequence[tuple[str, Callable[[], tuple[float, float, float, float]]]],
+) -> None:
+    """Wait for a signal, publishing each (namespace, ground_truth) when Zenoh is asked for."""
+    if args is None or not ground_truth.wanted(args):
+        await stop.wait()
+        return
+    with zenoh.open(ground_truth.zenoh_config(args)) as session:
+        tasks = [
+            asyncio.create_task(ground_truth.publish_ground_truth(session, ns, truth))
+            for ns, truth in truths
+        ]
+        for ns, _ in truths:
+            print(f"firmware_sim: true pose on {ns}/sim/ground_truth", flush=True)
+        await stop.wait()
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+def _print_links(emu: EmulatedRobot, prefix: str = "") -> None:
+    for name, path in emu.links().items():
+        print(f"firmware_sim: {prefix}{name} on {path} -> {os.path.realpath(path)}", flush=True)
+    if "can" in emu.devices:
+        print(f"firmware_sim: {prefix}can on {emu.devices['can'].spec}", flush=True)
+
+
+async def _run(config: EmulatorConfig, args: argparse.Namespace | None = None) -> None:
+    loop = asyncio.get_running_loop()
+    stop = _install_stop(loop)
     try:
         async with EmulatedRobot(config) as emu:
             x, y, yaw = config.start_pose
@@ -231,25 +271,35 @@ async def _run(config: EmulatorConfig, args: argparse.Namespace | None = None) -
                 f"firmware_sim: {emu.model.name} at ({x:.3f}, {y:.3f}, {yaw:.3f}), seed {config.seed}",
                 flush=True,
             )
-            for name, path in emu.links().items():
-                print(f"firmware_sim: {name} on {path} -> {os.path.realpath(path)}", flush=True)
-            if "can" in emu.devices:
-                print(f"firmware_sim: can on {emu.devices['can'].spec}", flush=True)
+            _print_links(emu)
             print("firmware_sim: ready (Ctrl-C to stop)", flush=True)
-            if args is not None and ground_truth.wanted(args):
-                with zenoh.open(ground_truth.zenoh_config(args)) as session:
-                    task = asyncio.create_task(
-                        ground_truth.publish_ground_truth(session, args.namespace, emu.ground_truth)
-                    )
-                    print(
-                        f"firmware_sim: true pose on {args.namespace}/sim/ground_truth", flush=True
-                    )
-                    await stop.wait()
-                    task.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await task
-            else:
-                await stop.wait()
+            namespace = args.namespace if args is not None else "tb3"
+            await _serve(stop, args, [(namespace, emu.ground_truth)])
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    print("firmware_sim: stopped, links removed", flush=True)
+
+
+async def _run_fleet(fleet: EmulatedFleet, args: argparse.Namespace) -> None:
+    loop = asyncio.get_running_loop()
+    stop = _install_stop(loop)
+    try:
+        async with fleet:
+            print(
+                f"firmware_sim: fleet of {len(fleet.names)} in {fleet.world.name}, "
+                f"seed {fleet.config.seed}, links in {fleet.config.link_dir}",
+                flush=True,
+            )
+            for name, emu in fleet.robots.items():
+                x, y, yaw = fleet.start_poses[name]
+                print(
+                    f"firmware_sim: {name} {emu.model.name} at ({x:.3f}, {y:.3f}, {yaw:.3f})",
+                    flush=True,
+                )
+                _print_links(emu, f"{name} ")
+            print("firmware_sim: ready (Ctrl-C to stop)", flush=True)
+            await _serve(stop, args, [(n, e.ground_truth) for n, e in fleet.robots.items()])
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -259,6 +309,7 @@ async def _run(config: EmulatorConfig, args: argparse.Namespace | None = None) -
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    fleet_cli.check_arguments(parser, args)
     if args.replay_raw is not None:
         from firmware_sim import raw_replay
 
@@ -268,10 +319,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.map and args.world != EmulatorConfig.world:
         parser.error("give the world either as --world or as --map, not both")
     config = config_from_args(args)
+    if fleet_cli.wanted(args):
+        return _main_fleet(parser, args, config)
     if not _has_device(config):
         parser.error("give at least one device link, e.g. --opencr-link /tmp/tb3/opencr")
     try:
         asyncio.run(_run(config, args))
+    except OSError as exc:
+        print(f"firmware_sim: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _main_fleet(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, config: EmulatorConfig
+) -> int:
+    try:
+        fleet = EmulatedFleet(fleet_cli.fleet_config_from_args(args, config))
+    except OSError as exc:  # a world file that cannot be read
+        print(f"firmware_sim: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # names, models, poses, CAN spec, a malformed world
+        parser.error(str(exc))
+    try:
+        asyncio.run(_run_fleet(fleet, args))
     except OSError as exc:
         print(f"firmware_sim: {exc}", file=sys.stderr)
         return 1

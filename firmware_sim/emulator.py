@@ -92,6 +92,8 @@ class EmulatedRobot:
             clock=clock,
         )
         self.wheel_motors = WheelMotors(self.robot, seed=self.config.seed)
+        # What the sensors sense: built from the config at start() unless set before (a
+        # fleet gives each robot its view of the shared world, firmware_sim.fleet).
         self.world: Any = None
         self.devices: dict[str, Any] = {}
         self._started = False
@@ -103,7 +105,8 @@ class EmulatedRobot:
             return
         self._started = True
         try:
-            self.world = self._build_world()
+            if self.world is None:
+                self.world = self._build_world()
             for name, build in self._BUILDERS:
                 device = build(self)
                 if device is None:

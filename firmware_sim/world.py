@@ -54,6 +54,8 @@ BUILTIN_WORLDS: dict[str, Path] = {
 # spawn_turtlebot3.launch.py (ROS 2): x −2.0, y −0.5, yaw 0 (data/worlds/turtlebot3_world.json)
 TB3_WORLD_SPAWN: tuple[float, float, float] = (-2.0, -0.5, 0.0)
 
+KeepClear = tuple[float, float] | Sequence[tuple[float, float]]  # one point or several
+
 _CHUNK = 512  # rays per vectorised block: the (N, 3S) temporaries stay in cache
 
 
@@ -356,7 +358,7 @@ class GeometryWorld:
         return self.clearance(x, y, t) <= radius
 
     def with_moving_obstacles(
-        self, count: int, seed: int = 0, *, keep_clear: tuple[float, float] | None = None
+        self, count: int, seed: int = 0, *, keep_clear: KeepClear | None = None
     ) -> GeometryWorld:
         """A copy of this world with ``count`` seeded walking people (see random_moving_obstacles)."""
         moving = random_moving_obstacles(self, count, seed, keep_clear=keep_clear)
@@ -395,23 +397,28 @@ def random_moving_obstacles(
     *,
     radius: float = 0.2,
     speed: float = 0.5,
-    keep_clear: tuple[float, float] | None = None,
+    keep_clear: KeepClear | None = None,
     spawn_clearance_m: float = 0.6,
 ) -> list[MovingObstacle]:
     """``count`` people walking in the free space reachable from the spawn, deterministic in seed.
 
     Each walks 1–2.5 m back and forth at speed ± 20 %, never closer than 5 cm to the static
     geometry, and its whole path stays ``spawn_clearance_m`` + radius from ``keep_clear``
-    (default: the world's spawn) so that the robot starts unobstructed.
+    (one point or several, e.g. every robot of a fleet; default: the world's spawn) so that
+    the robots start unobstructed. The free space is the one reachable from the first of
+    those points with room for a person next to it (else from the world's spawn).
     """
     if count <= 0:
         return []
     rng = np.random.default_rng(seed)
-    spawn = keep_clear if keep_clear is not None else (world.spawn[0], world.spawn[1])
+    points = _keep_clear_points(world, keep_clear)
     margin, step = radius + 0.05, 0.1
-    reach, x0, y0 = _reachable_cells(world, spawn, margin, step)
-    cells = np.argwhere(reach)
-    if cells.size == 0:
+    for origin in [*points, world.spawn[:2]]:  # the first with room for a person around it
+        reach, x0, y0 = _reachable_cells(world, origin, margin, step)
+        cells = np.argwhere(reach)
+        if cells.size:
+            break
+    else:
         raise ValueError("no free space reachable from the spawn for moving obstacles")
     out: list[MovingObstacle] = []
     for _ in range(2000 * count):
@@ -420,7 +427,7 @@ def random_moving_obstacles(
         heading, length = rng.uniform(-math.pi, math.pi), rng.uniform(1.0, 2.5)
         end = (start[0] + length * math.cos(heading), start[1] + length * math.sin(heading))
         if _path_ok(
-            world, reach, x0, y0, step, start, end, margin, spawn, spawn_clearance_m + radius
+            world, reach, x0, y0, step, start, end, margin, points, spawn_clearance_m + radius
         ):
             v = speed * rng.uniform(0.8, 1.2)
             out.append(MovingObstacle(start, end, radius, v, float(rng.uniform(0, 2 * length))))
@@ -431,9 +438,19 @@ def random_moving_obstacles(
     )
 
 
-def _path_ok(world, reach, x0, y0, step, start, end, margin, spawn, spawn_gap) -> bool:
+def _keep_clear_points(world: GeometryWorld, keep_clear: KeepClear | None) -> np.ndarray:
+    """(P, 2) points the people's paths stay away from (the spawn when none given)."""
+    if keep_clear is None:
+        return np.array([world.spawn[:2]], dtype=np.float64)
+    points = np.asarray(keep_clear, dtype=np.float64).reshape(-1, 2)
+    if len(points) == 0:
+        raise ValueError("keep_clear needs at least one point")
+    return points
+
+
+def _path_ok(world, reach, x0, y0, step, start, end, margin, points, spawn_gap) -> bool:
     seg = np.array([[start[0], start[1], end[0], end[1]]])
-    if _point_segment_distance(spawn[0], spawn[1], seg)[0] < spawn_gap:
+    if _point_segment_distance(points[:, :1], points[:, 1:], seg).min() < spawn_gap:
         return False
     # samples 5 cm apart, each clear by margin: the whole path is clear by margin − 2.5 cm
     f = np.linspace(0.0, 1.0, int(math.dist(start, end) / 0.05) + 2)
