@@ -15,6 +15,7 @@ from estimator.raycast import (
     RayCaster,
     default_cache_dir,
     distance_transform,
+    entry_bits_for,
     make_ray_caster,
     raycast_reference,
 )
@@ -79,6 +80,14 @@ HAND = [
 ]
 
 
+def _lut_tol(grid: OccupancyGrid, max_range: float, off_centre: bool) -> float:
+    """Half a table entry's step (uint8 here: entry_bits_for), or a cell off a cell centre."""
+    step = (max_range + 2 * grid.resolution) / (
+        255 if entry_bits_for(grid, max_range) == 8 else 65535
+    )
+    return grid.resolution if off_centre else step / 2 + 1e-9
+
+
 @pytest.mark.parametrize("method", ["reference", *METHODS])
 @pytest.mark.parametrize("unknown", [True, False])
 def test_hand_computed_ranges(
@@ -91,9 +100,9 @@ def test_hand_computed_ranges(
         else:
             caster = _caster(room, max_range, method, tmp_path, unknown_is_obstacle=unknown)
             got = caster.cast([x], [y], [th])[0]
-        # The LUT reads at the cell centre and corrects along the ray: to its uint16 quantum
+        # The LUT reads at the cell centre and corrects along the ray: to half its entry step
         # for rays through a cell centre, within a cell for the one that is not (row 5).
-        tol = 0.05 if method == "lut" and (x, y) == (0.05, 0.03) else 1e-4
+        tol = 1e-4 if method != "lut" else _lut_tol(room, max_range, (x, y) == (0.05, 0.03))
         assert got == pytest.approx(want, abs=tol), (method, x, y, th)
 
 
@@ -137,7 +146,8 @@ def test_methods_match_the_reference_on_a_rotated_random_map(method: str, tmp_pa
     else:
         x, y, th = _random_rays(grid, 2000, seed=6)
     want = raycast_reference(grid, x, y, th, 2.0)
-    np.testing.assert_allclose(caster.cast(x, y, th), want, atol=1e-4)
+    tol = _lut_tol(grid, 2.0, False) if method == "lut" else 1e-4
+    np.testing.assert_allclose(caster.cast(x, y, th), want, atol=tol)
 
 
 def test_lut_error_against_the_reference(tb3: OccupancyGrid, tb3_lut: LutRayCaster) -> None:
@@ -163,9 +173,9 @@ def test_lut_memory_bound_and_bins(
         tb3, 3.5, "lut", max_bytes=4 * 2**20, cache_dir=tmp_path, theta_bins=1024
     )
     assert isinstance(small, LutRayCaster)
-    # 2 × 2 sub-cells do not fit in 4 MiB; whole cells do once the bins are halved to 128:
-    # (7939 + 1) × 128 × 2 B + the 386² int32 index = 2.6 MB
-    assert (small.theta_bins, small.subdivisions) == (128, 1)
+    # 2 × 2 sub-cells do not fit in 4 MiB; whole cells do once the bins are halved to 256:
+    # (7939 + 1) × 256 × 1 B (uint8) + the 386² int32 index = 2.6 MB
+    assert (small.theta_bins, small.subdivisions, small.entry_bits) == (256, 1, 8)
     assert small.nbytes <= 4 * 2**20
     with pytest.raises(ValueError):
         make_ray_caster(tb3, 3.5, "lut", theta_bins=1000)
@@ -203,7 +213,9 @@ def test_lut_cache_is_written_reused_and_rebuilt_when_corrupt(
     third = make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path)
     assert isinstance(third, LutRayCaster)
     np.testing.assert_array_equal(third._table, first._table)
-    assert np.load(first.cache_path).shape == first._table.shape
+    with np.load(first.cache_path) as cached:
+        assert cached["table"].shape == first._table.shape
+        assert float(cached["accuracy"]) == first.accuracy
     # a different map, range or flag gets its own file
     make_ray_caster(room, 0.9, "lut", cache_dir=tmp_path)
     make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path, unknown_is_obstacle=False)
@@ -231,7 +243,9 @@ def test_unwritable_cache_still_gives_a_working_lut(room: OccupancyGrid, tmp_pat
     blocker = tmp_path / "file"
     blocker.write_text("a file where the cache folder should be")
     caster = make_ray_caster(room, 1.0, "lut", cache_dir=blocker / "sub")
-    assert caster.cast([0.25], [0.35], [0.0])[0] == pytest.approx(0.45, abs=1e-4)
+    assert caster.cast([0.25], [0.35], [0.0])[0] == pytest.approx(
+        0.45, abs=_lut_tol(room, 1.0, False)
+    )
 
 
 def test_bad_arguments(room: OccupancyGrid) -> None:

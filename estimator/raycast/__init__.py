@@ -12,11 +12,14 @@ Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors
 - ``"exact"``: the same traversal vectorised over rays (all rays step one cell together).
 - ``"march"``: ray marching on the Euclidean distance transform (range_libc's RM, §3.1),
   with a conservative step, so it is exact too (equal to the traversal up to 1e-6 cells).
-- ``"lut"``: a precomputed table over free sub-cells × θ bins (§3.3), built with
-  ``"march"`` and cached on disk keyed by the map's hash. A lookup is read at the sub-cell
-  centre and corrected for the pose's offset along the ray; the residual error comes from the
-  θ bin and the offset across the ray (TurtleBot3 World: 95.7 % of rays within one cell of
-  the reference, median 2.4 mm; tests/test_raycast.py states it).
+- ``"lut"``: a precomputed table over free sub-cells × θ bins (§3.3), exact at sub-cell
+  centres and bin headings (built by sweeps, sweep.py), uint8 where the range allows, cached
+  on disk keyed by the map's hash. A lookup is read at the sub-cell centre and corrected for
+  the pose's offset along the ray; the residual error comes from the θ bin and the offset
+  across the ray. Its ``accuracy`` (share of a fixed-seed sample of rays within one cell of
+  the exact traversal) is measured at build and cached with it.
+- ``"auto"``: ``choose_ray_caster`` picks the most accurate table layout that fits the memory
+  budget (256 MiB by default) and a build of at most MAX_BUILD_RAYS rays, else "march".
 """
 
 from __future__ import annotations
@@ -24,36 +27,106 @@ from __future__ import annotations
 from typing import Any
 
 from estimator.maps import OccupancyGrid
-from estimator.raycast.base import RayCaster, blocked_mask
-from estimator.raycast.lut import LutRayCaster, default_cache_dir
+from estimator.raycast.base import RayCaster, blocked_mask, sample_rays
+from estimator.raycast.lut import (
+    ACCURACY_RAYS,
+    LutRayCaster,
+    default_cache_dir,
+    entry_bits_for,
+    lut_bytes,
+)
 from estimator.raycast.march import MarchRayCaster, distance_transform
+from estimator.raycast.office import office_map
 from estimator.raycast.traversal import ExactRayCaster, raycast_reference
 
 __all__ = [
+    "ACCURACY_RAYS",
+    "AUTO_LAYOUTS",
+    "DEFAULT_MEMORY_BUDGET",
+    "MAX_BUILD_RAYS",
     "ExactRayCaster",
     "LutRayCaster",
     "MarchRayCaster",
     "RayCaster",
     "blocked_mask",
+    "choose_ray_caster",
     "default_cache_dir",
     "distance_transform",
+    "entry_bits_for",
+    "lut_bytes",
     "make_ray_caster",
+    "office_map",
     "raycast_reference",
+    "sample_rays",
 ]
+
+DEFAULT_MEMORY_BUDGET = 256 * 2**20  # bytes: what "auto" may spend on a table
+# (sub-cells per side, θ bins) that "auto" tries, most accurate first
+AUTO_LAYOUTS = ((2, 1024), (2, 512), (1, 512), (1, 256), (1, 128), (1, 64))
+# Rays cast to build a table (free cells × sub-cells² × bins): about 10 s at ~20 M/s here.
+MAX_BUILD_RAYS = 200_000_000
+
+
+def choose_ray_caster(
+    grid: OccupancyGrid,
+    max_range: float,
+    memory_budget_bytes: int = DEFAULT_MEMORY_BUDGET,
+    *,
+    unknown_is_obstacle: bool = True,
+) -> tuple[str, dict[str, Any]]:
+    """The "auto" rule: (method, keywords) for make_ray_caster.
+
+    The first layout of AUTO_LAYOUTS — (s, B): s × s sub-cells per free cell, B θ bins — whose
+    table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for plus the sub-cell
+    index) and whose build casts at most MAX_BUILD_RAYS rays (free cells · s² · B) gives a
+    "lut" with those settings; when none fits, "march" (exact, no table, ~100× slower).
+    """
+    free = int((~blocked_mask(grid, unknown_is_obstacle)[1:-1, 1:-1]).sum())
+    bits = entry_bits_for(grid, max_range)
+    for s, bins in AUTO_LAYOUTS:
+        size = lut_bytes(free, grid.data.shape, s, bins, bits)
+        if size <= memory_budget_bytes and free * s * s * bins <= MAX_BUILD_RAYS:
+            return "lut", {
+                "subdivisions": s,
+                "theta_bins": bins,
+                "entry_bits": bits,
+                "max_bytes": memory_budget_bytes,
+            }
+    return "march", {}
 
 
 def make_ray_caster(
-    grid: OccupancyGrid, max_range: float, method: str = "lut", **kw: Any
+    grid: OccupancyGrid,
+    max_range: float,
+    method: str = "lut",
+    *,
+    memory_budget_bytes: int = DEFAULT_MEMORY_BUDGET,
+    **kw: Any,
 ) -> RayCaster:
-    """Build a ray caster: method "lut" (fast, table), "march" (exact, distance transform) or "exact".
+    """Build a ray caster: "auto" (choose_ray_caster decides), "lut" (fast, table),
+    "march" (exact, distance transform) or "exact" (the vectorised traversal).
 
-    kw: unknown_is_obstacle (all methods); theta_bins, subdivisions, max_bytes, cache_dir,
-    use_cache ("lut").
+    kw: unknown_is_obstacle (all methods); theta_bins, subdivisions, max_bytes, entry_bits,
+    cache_dir, use_cache ("lut"; "auto" passes cache_dir and use_cache on to its table).
+    memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB).
     """
+    if method == "auto":
+        chosen, settings = choose_ray_caster(
+            grid,
+            max_range,
+            memory_budget_bytes,
+            unknown_is_obstacle=kw.get("unknown_is_obstacle", True),
+        )
+        if chosen == "lut":
+            return LutRayCaster(grid, max_range, **{**kw, **settings})
+        kw = {k: v for k, v in kw.items() if k == "unknown_is_obstacle"}
+        return MarchRayCaster(grid, max_range, **kw)
     if method == "lut":
         return LutRayCaster(grid, max_range, **kw)
     if method == "march":
         return MarchRayCaster(grid, max_range, **kw)
     if method == "exact":
         return ExactRayCaster(grid, max_range, **kw)
-    raise ValueError(f"unknown ray-casting method {method!r}; use 'lut', 'march' or 'exact'")
+    raise ValueError(
+        f"unknown ray-casting method {method!r}; use 'auto', 'lut', 'march' or 'exact'"
+    )

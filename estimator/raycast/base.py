@@ -9,7 +9,7 @@ import numpy as np
 
 from estimator.maps import OccupancyGrid
 
-__all__ = ["RayCaster", "blocked_mask"]
+__all__ = ["RayCaster", "blocked_mask", "sample_rays"]
 
 
 def blocked_mask(grid: OccupancyGrid, unknown_is_obstacle: bool = True) -> np.ndarray:
@@ -18,11 +18,29 @@ def blocked_mask(grid: OccupancyGrid, unknown_is_obstacle: bool = True) -> np.nd
     return np.pad(inner, 1, constant_values=True)
 
 
+def sample_rays(
+    grid: OccupancyGrid, n: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n rays from uniformly random points of uniformly random free cells, uniform headings.
+
+    Returns x, y, theta: (n,) float64 world metres / radians ((0,) each on a map with no
+    free cell). The sample behind every caster's ``accuracy`` figure, and the tests'.
+    """
+    rng = np.random.default_rng(seed)
+    centres = grid.free_cell_centers()
+    if len(centres) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    half = grid.resolution / 2
+    p = centres[rng.integers(len(centres), size=n)] + rng.uniform(-half, half, (n, 2))
+    return p[:, 0], p[:, 1], rng.uniform(-math.pi, math.pi, n)
+
+
 class RayCaster:
     """Expected ranges z* on one grid for one max_range. Subclasses implement ``_cast_grid``.
 
     Attributes: grid, max_range (m), unknown_is_obstacle, method (str), nbytes (precomputed
-    memory), build_time_s.
+    memory), build_time_s (build, or load from the disk cache), from_cache, accuracy (share of
+    rays within one cell of the exact traversal: 1.0 for the exact methods, measured for tables).
     """
 
     method = "base"
@@ -36,6 +54,35 @@ class RayCaster:
         self._blocked = blocked_mask(grid, unknown_is_obstacle)
         self.nbytes = int(self._blocked.nbytes)
         self.build_time_s = 0.0
+        self.from_cache = False
+        self.accuracy = 1.0  # the exact methods equal the traversal (tests/test_raycast.py)
+
+    def parameters(self) -> dict[str, Any]:
+        """What was chosen: max_range_m, unknown_is_obstacle, and each method's own settings."""
+        return {"max_range_m": self.max_range, "unknown_is_obstacle": self.unknown_is_obstacle}
+
+    def describe(self) -> dict[str, Any]:
+        """Plain-data description for logs and status: method, parameters, memory_bytes,
+        build_time_s, from_cache, accuracy_within_one_cell (share, 0..1)."""
+        return {
+            "method": self.method,
+            "parameters": self.parameters(),
+            "memory_bytes": self.nbytes,
+            "build_time_s": round(self.build_time_s, 3),
+            "from_cache": self.from_cache,
+            "accuracy_within_one_cell": round(self.accuracy, 4),
+        }
+
+    def summary(self) -> str:
+        """One line for a log: 'lut (s=2, 512 θ bins, 8-bit): 16.3 MB, loaded in 0.02 s, 95.4 % …'."""
+        params = {k: v for k, v in self.parameters().items() if k not in ("max_range_m",)}
+        extra = ", ".join(f"{k}={v}" for k, v in params.items())
+        how = "loaded from cache" if self.from_cache else "built"
+        return (
+            f"{self.method} ({extra}): {self.nbytes / 1e6:.1f} MB, {how} in "
+            f"{self.build_time_s:.2f} s, {100 * self.accuracy:.1f} % of rays within one cell "
+            "of the exact traversal"
+        )
 
     def cast(self, x: Any, y: Any, theta: Any) -> np.ndarray:
         """z* for rays from world (x, y) with heading theta: each (N,) → (N,) float64 metres."""

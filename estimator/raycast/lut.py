@@ -1,4 +1,4 @@
-"""The free-sub-cell × θ lookup table, built with the marcher and cached on disk.
+"""The free-sub-cell × θ lookup table, built exactly by sweeps (sweep.py) and cached on disk.
 
 The idea: docs/estimator-models.md §3.3.
 """
@@ -15,12 +15,15 @@ from typing import Any
 import numpy as np
 
 from estimator.maps import OccupancyGrid
-from estimator.raycast.base import RayCaster
-from estimator.raycast.march import _march, _safe_radius
+from estimator.raycast.base import RayCaster, sample_rays
+from estimator.raycast.sweep import free_runs, range_steps, traversal_pattern
+from estimator.raycast.traversal import ExactRayCaster
 
-__all__ = ["LutRayCaster", "default_cache_dir"]
+__all__ = ["ACCURACY_RAYS", "LutRayCaster", "default_cache_dir", "lut_bytes"]
 
-_LUT_VERSION = 2
+_LUT_VERSION = 3
+ACCURACY_RAYS = 4000  # the fixed-seed sample behind every table's accuracy figure
+_ACCURACY_SEED = 20260  # any fixed number: the same rays on every machine
 
 
 def default_cache_dir() -> Path:
@@ -32,6 +35,25 @@ def default_cache_dir() -> Path:
     return Path(base) / "tb3-bridge" / "raycast"
 
 
+def entry_bits_for(grid: OccupancyGrid, max_range: float) -> int:
+    """8 when a uint8 step of the table's range span is at most half a cell, else 16.
+
+    A 3.5 m LDS-01 table at 5 cm spans 3.6 m: 14 mm steps, rounding by at most 7 mm, which
+    left the share within one cell unchanged on the TurtleBot3 map (95.4 % either way).
+    """
+    span = max_range + 2.0 * grid.resolution
+    return 8 if span / 255.0 <= grid.resolution / 2 else 16
+
+
+def lut_bytes(
+    free_cells: int, grid_shape: tuple[int, int], subdivisions: int, bins: int, entry_bits: int
+) -> int:
+    """Memory of a table: (free cells · s² + 1) × bins entries plus its int32 sub-cell index."""
+    hp, wp = grid_shape[0] + 2, grid_shape[1] + 2
+    s = subdivisions
+    return (free_cells * s * s + 1) * bins * (entry_bits // 8) + hp * wp * s * s * 4
+
+
 class LutRayCaster(RayCaster):
     """Lookup table z*(free sub-cell, θ bin), read at the sub-cell centre, corrected along the ray.
 
@@ -39,9 +61,16 @@ class LutRayCaster(RayCaster):
     at heading φ, with d = (cos φ, sin φ):
         z*(p, φ) ≈ T[c, round(φ / Δθ)] − (p − p_c)·d
     i.e. the table ray is slid to start where p's ray starts; what remains is the offset
-    across the ray (≤ √2/2 sub-cell) and the θ bin (≤ Δθ/2). Table: uint16 (K·s² + 1, B) for
-    K free (non-blocked) cells and B θ bins (a power of two). subdivisions=None picks s = 2
-    when that fits max_bytes with theta_bins bins, else s = 1 with theta_bins halved until it fits.
+    across the ray (≤ √2/2 sub-cell) and the θ bin (≤ Δθ/2). Table: uint8 or uint16
+    (K·s² + 1, B) for K free (non-blocked) cells and B θ bins (a power of two); entry_bits=None
+    picks uint8 when its step is ≤ half a cell (entry_bits_for). subdivisions=None picks s = 2
+    when that fits max_bytes with theta_bins bins, else s = 1 with theta_bins halved until it
+    fits. The table is exact at sub-cell centres and bin headings (built by sweep.py, one
+    traversal pattern per sub-cell position and bin for all cells at once).
+
+    ``accuracy``: the share of ACCURACY_RAYS fixed-seed rays (random points of free cells,
+    uniform headings) within one cell of the exact traversal, measured at build and cached
+    with the table.
     """
 
     method = "lut"
@@ -55,31 +84,37 @@ class LutRayCaster(RayCaster):
         theta_bins: int = 512,
         subdivisions: int | None = None,
         max_bytes: int = 64 * 2**20,
+        entry_bits: int | None = None,
         cache_dir: Path | str | None = None,
         use_cache: bool = True,
     ):
         super().__init__(grid, max_range, unknown_is_obstacle=unknown_is_obstacle)
         if theta_bins < 4 or theta_bins & (theta_bins - 1):
             raise ValueError(f"theta_bins must be a power of two ≥ 4, got {theta_bins}")
+        bits = entry_bits_for(grid, self.max_range) if entry_bits is None else entry_bits
+        if bits not in (8, 16):
+            raise ValueError(f"entry_bits must be 8 or 16, got {entry_bits}")
         rows, cols = np.nonzero(~self._blocked[1:-1, 1:-1])
         k = rows.size
-        hp, wp = self._blocked.shape
-        index_bytes = lambda sub: hp * wp * sub * sub * 4  # noqa: E731
-        table_bytes = lambda sub, bins: (k * sub * sub + 1) * bins * 2  # noqa: E731
+        size = lambda sub, bins: lut_bytes(k, grid.data.shape, sub, bins, bits)  # noqa: E731
         if subdivisions is None:
-            subdivisions = 2 if table_bytes(2, theta_bins) + index_bytes(2) <= max_bytes else 1
+            subdivisions = 2 if size(2, theta_bins) <= max_bytes else 1
         if subdivisions < 1:
             raise ValueError(f"subdivisions must be ≥ 1, got {subdivisions}")
         s = subdivisions
-        while theta_bins > 4 and table_bytes(s, theta_bins) + index_bytes(s) > max_bytes:
+        while theta_bins > 4 and size(s, theta_bins) > max_bytes:
             theta_bins //= 2
         self.theta_bins = theta_bins
         self.subdivisions = s
+        self.entry_bits = bits
+        self._dtype = np.uint8 if bits == 8 else np.uint16
+        self._rows, self._cols = rows, cols
         # Sub-cells of the free cells in row-major order of (cell, sub-row, sub-column).
         di, dj = np.meshgrid(np.arange(s), np.arange(s))
         self._sub_u = ((cols[:, None] + 1) * s + di.ravel()[None, :]).ravel()
         self._sub_v = ((rows[:, None] + 1) * s + dj.ravel()[None, :]).ravel()
         n_rows = self._sub_u.size
+        hp, wp = self._blocked.shape
         # Table row of every padded sub-cell; blocked sub-cells point at the last row, all zeros.
         index: np.ndarray = np.full((hp * s, wp * s), n_rows, dtype=np.int32)
         index[self._sub_v, self._sub_u] = np.arange(n_rows, dtype=np.int32)
@@ -87,61 +122,89 @@ class LutRayCaster(RayCaster):
         self._index_flat = index.ravel()
         # Table ranges run two cells past max_range so the along-ray correction sees the far end.
         self._table_max = self.max_range + 2.0 * grid.resolution
-        self._quantum = self._table_max / 65535.0
+        self._quantum = self._table_max / float(np.iinfo(self._dtype).max)
         t0 = time.perf_counter()
         self.cache_path: Path | None = None
-        self._table = self._load_or_build(cache_dir, use_cache)
+        self.from_cache = False
+        self._table, self.accuracy = self._load_or_build(cache_dir, use_cache)
         self.build_time_s = time.perf_counter() - t0
         self._flat = self._table.ravel()
         self.nbytes = int(self._table.nbytes + index.nbytes)
+
+    def parameters(self) -> dict[str, Any]:
+        return {
+            **super().parameters(),
+            "subdivisions": self.subdivisions,
+            "theta_bins": self.theta_bins,
+            "entry_bits": self.entry_bits,
+        }
 
     def _cache_file(self, cache_dir: Path | str | None) -> Path:
         d = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         name = (
             f"lut-v{_LUT_VERSION}-{self.grid.digest[:20]}-b{self.theta_bins}-s{self.subdivisions}"
-            f"-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npy"
+            f"-e{self.entry_bits}-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npz"
         )
         return d / name
 
-    def _load_or_build(self, cache_dir: Any, use_cache: bool) -> np.ndarray:
+    def _load_or_build(self, cache_dir: Any, use_cache: bool) -> tuple[np.ndarray, float]:
         shape = (self._sub_u.size + 1, self.theta_bins)
         path = self._cache_file(cache_dir) if use_cache else None
         if path is not None and path.is_file():
             try:
-                table = np.load(path, allow_pickle=False)
-                if table.shape == shape and table.dtype == np.uint16:
+                with np.load(path, allow_pickle=False) as z:
+                    table, accuracy = z["table"], float(z["accuracy"])
+                if table.shape == shape and table.dtype == self._dtype and 0 <= accuracy <= 1:
                     self.cache_path = path
-                    return table
-            except (OSError, ValueError):
+                    self.from_cache = True
+                    return table, accuracy
+            except (OSError, ValueError, KeyError, EOFError):
                 pass  # a corrupt or foreign cache file is rebuilt and replaced
-        table = self._build()
+        self._table = table = self._build()
+        self._flat = table.ravel()
+        accuracy = self._measure_accuracy()
         if path is not None:
-            self._save(path, table)
-        return table
+            self._save(path, table, accuracy)
+        return table, accuracy
 
     def _build(self) -> np.ndarray:
-        """Cast every (free sub-cell centre, θ bin centre) ray with the exact marcher, bin by bin."""
-        safe = _safe_radius(self._blocked)
-        b, s = self.theta_bins, self.subdivisions
-        table = np.zeros((self._sub_u.size + 1, b), dtype=np.uint16)
-        max_t = self._table_max / self.grid.resolution
-        u = (self._sub_u + 0.5) / s
-        v = (self._sub_v + 0.5) / s
+        """T[sub-cell, bin] for every free sub-cell centre and bin heading, one sweep per pair."""
+        b, s, res = self.theta_bins, self.subdivisions, self.grid.resolution
+        max_t = self._table_max / res
+        reach = math.ceil(max_t) + 2  # pad so every step of a pattern stays on the array
+        runs = np.pad(free_runs(self._blocked), ((0, 0), (reach, reach), (reach, reach)))
+        width = runs.shape[2]
+        cells = (self._rows + 1 + reach) * width + (self._cols + 1 + reach)
+        n_sub = s * s
+        table = np.zeros((cells.size * n_sub + 1, b), dtype=self._dtype)
         for k in range(b):
-            t = (
-                _march(self._blocked, safe, u, v, k * (2.0 * math.pi / b), max_t)
-                * self.grid.resolution
-            )
-            table[:-1, k] = np.rint(t / self._quantum).astype(np.uint16)
+            theta = k * (2.0 * math.pi / b)
+            for c in range(n_sub):
+                pattern = traversal_pattern((c % s + 0.5) / s, (c // s + 0.5) / s, theta, max_t)
+                steps = range_steps(runs, cells, width, pattern, theta)
+                # step n (1-based) → its entry distance; N + 1 (nothing hit) → the table's end
+                t = np.concatenate([[0.0], pattern[2], [max_t]]) * res
+                levels = np.rint(t / self._quantum).astype(self._dtype)
+                table[c : cells.size * n_sub : n_sub, k] = levels.take(steps)
         return table
 
-    def _save(self, path: Path, table: np.ndarray) -> None:
+    def _measure_accuracy(self) -> float:
+        """Share of the fixed-seed sample within one cell of the exact traversal."""
+        x, y, th = sample_rays(self.grid, ACCURACY_RAYS, _ACCURACY_SEED)
+        if x.size == 0:
+            return 1.0
+        exact = ExactRayCaster(
+            self.grid, self.max_range, unknown_is_obstacle=self.unknown_is_obstacle
+        ).cast(x, y, th)
+        return float(np.mean(np.abs(self.cast(x, y, th) - exact) <= self.grid.resolution))
+
+    def _save(self, path: Path, table: np.ndarray, accuracy: float) -> None:
         tmp = None
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
             with os.fdopen(fd, "wb") as fh:
-                np.save(fh, table, allow_pickle=False)
+                np.savez(fh, table=table, accuracy=np.float64(accuracy))
             os.replace(tmp, path)
             self.cache_path = path
         except OSError:
