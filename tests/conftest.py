@@ -1,13 +1,20 @@
-"""Suite-wide fixtures: every test is checked for leaked threads, tasks and device fds."""
+"""Suite-wide fixtures: every test is checked for what it leaves behind: Python threads, asyncio
+tasks, PTY and file descriptors, and Zenoh sessions (every ``zenoh.open`` of the test process is
+counted, whoever calls it: bridge.net.zenoh_io or a test's own client)."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
+from typing import Any
 
 import pytest
+import zenoh
+
+LEAK_GRACE_S = 2.0  # what a test stops is given this long to end (threads join, fds close)
 
 
 def _device_fds() -> dict[int, str]:
@@ -19,7 +26,9 @@ def _device_fds() -> dict[int, str]:
         except OSError:
             continue
         if target.startswith(("/dev/pts/", "/dev/ptmx")) or (
-            target.startswith("/") and not target.startswith(("/dev/", "/proc/")) and "(deleted)" not in target
+            target.startswith("/")
+            and not target.startswith(("/dev/", "/proc/"))
+            and "(deleted)" not in target
         ):
             out[int(name)] = target
     return out
@@ -29,19 +38,58 @@ def _python_threads() -> set[threading.Thread]:
     return {t for t in threading.enumerate() if t.is_alive()}
 
 
+_zenoh_sessions: list[zenoh.Session] = []  # every session zenoh.open gave during the run
+
+
+def _counting(real_open: Callable[..., zenoh.Session]) -> Callable[..., zenoh.Session]:
+    def open_counted(*args: Any, **kwargs: Any) -> zenoh.Session:
+        session = real_open(*args, **kwargs)
+        _zenoh_sessions.append(session)
+        return session
+
+    return open_counted
+
+
+def _open_zenoh_sessions() -> list[zenoh.Session]:
+    _zenoh_sessions[:] = [s for s in _zenoh_sessions if not s.is_closed()]
+    return list(_zenoh_sessions)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def count_zenoh_sessions() -> Iterator[None]:
+    """Route every ``zenoh.open`` of the run through a counter (no_leaks reads it)."""
+    real_open = zenoh.open
+    zenoh.open = _counting(real_open)
+    try:
+        yield
+    finally:
+        zenoh.open = real_open
+
+
 @pytest.fixture(autouse=True)
 def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Fail a test that leaves threads running or PTY/file descriptors open behind it."""
+    """Fail a test that leaves threads running, PTY/file descriptors or Zenoh sessions open
+    behind it (the sessions are closed, so one leak does not fail the tests after it)."""
     threads_before = _python_threads()
     fds_before = _device_fds()
+    sessions_before = {id(s) for s in _open_zenoh_sessions()}
     yield
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + LEAK_GRACE_S
     while True:
-        leaked_threads = [t for t in _python_threads() - threads_before if not t.daemon or t.name.startswith("tb3")]
+        leaked_threads = [
+            t
+            for t in _python_threads() - threads_before
+            if not t.daemon or t.name.startswith("tb3")
+        ]
         leaked_fds = {fd: p for fd, p in _device_fds().items() if fds_before.get(fd) != p}
         # pytest's own capture/log files and .pyc writes are not leaks
-        leaked_fds = {fd: p for fd, p in leaked_fds.items() if "/.pytest_cache/" not in p and not p.endswith(".pyc")}
-        if not leaked_threads and not leaked_fds:
+        leaked_fds = {
+            fd: p
+            for fd, p in leaked_fds.items()
+            if "/.pytest_cache/" not in p and not p.endswith(".pyc")
+        }
+        leaked_sessions = [s for s in _open_zenoh_sessions() if id(s) not in sessions_before]
+        if not leaked_threads and not leaked_fds and not leaked_sessions:
             return
         if time.monotonic() > deadline:
             break
@@ -51,7 +99,32 @@ def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
         problems.append(f"threads left running: {[t.name for t in leaked_threads]}")
     if leaked_fds:
         problems.append(f"descriptors left open: {sorted(leaked_fds.values())}")
+    if leaked_sessions:
+        for session in leaked_sessions:
+            session.close()
+        problems.append(f"{len(leaked_sessions)} Zenoh session(s) left open")
     pytest.fail("; ".join(problems), pytrace=False)
+
+
+@pytest.fixture(autouse=True)
+async def no_task_leaks() -> AsyncIterator[None]:
+    """Fail a test that leaves asyncio tasks running on its loop (they are cancelled first).
+    For a plain test this runs on a loop of its own, which the test does not use."""
+    before = asyncio.all_tasks()
+    yield
+    me = asyncio.current_task()
+    deadline = time.monotonic() + LEAK_GRACE_S
+    while True:
+        leaked = [t for t in asyncio.all_tasks() - before if t is not me and not t.done()]
+        if not leaked or time.monotonic() > deadline:
+            break
+        await asyncio.sleep(0.02)
+    if leaked:
+        for task in leaked:
+            task.cancel()
+        await asyncio.gather(*leaked, return_exceptions=True)
+        names = sorted(t.get_name() for t in leaked)
+        pytest.fail(f"asyncio tasks left running: {names}", pytrace=False)
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import time
-from collections.abc import Callable
 from typing import TypeVar
 
 from drivers.lidar_link import LidarCodec
@@ -20,11 +17,3 @@ def decode_all(codec: LidarCodec[P], data: bytes, chunk: int | None = None) -> l
         codec.feed(data[i : i + step])
         out += list(codec)
     return out
-
-
-async def wait_for(cond: Callable[[], bool], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        await asyncio.sleep(0.02)

@@ -31,8 +31,9 @@ from typing import Any
 import pytest
 import serial
 import zenoh
-from bridge_helpers import free_port, wait_for_sync
+from bridge_helpers import free_port
 from test_sim_e2e import Proc, procs
+from waiting import wait_for_sync
 
 from drivers.lds01 import PACKETS_PER_REVOLUTION, LDS01Codec, LDS01Packet
 from estimator.maps import builtin_map_path

@@ -6,11 +6,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import dynamixel_sdk as sdk
 import pytest
+from waiting import wait_for_sync
 
 from firmware_sim.__main__ import build_parser, config_from_args, main
 from firmware_sim.robot import WheelNoise
@@ -27,17 +27,21 @@ def start(*args: str) -> subprocess.Popen[str]:
     )
 
 
-def wait_for(paths: list[Path], proc: subprocess.Popen[str], timeout_s: float = 45.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not all(p.exists() for p in paths):
-        if proc.poll() is not None:
-            out, err = proc.communicate()
-            pytest.fail(f"emulator exited early ({proc.returncode}): {out}{err}")
-        if time.monotonic() > deadline:
-            proc.kill()
-            proc.communicate()
-            pytest.fail(f"links {paths} never appeared")
-        time.sleep(0.05)
+def wait_for_links(paths: list[Path], proc: subprocess.Popen[str], timeout_s: float = 45.0) -> None:
+    """Until the emulator's links exist; fails at once when it exits first."""
+    try:
+        wait_for_sync(
+            lambda: all(p.exists() for p in paths) or proc.poll() is not None,
+            timeout_s,
+            f"the links {paths}",
+        )
+    except AssertionError:
+        proc.kill()
+        proc.communicate()
+        raise
+    if proc.poll() is not None:
+        out, err = proc.communicate()
+        pytest.fail(f"emulator exited early ({proc.returncode}): {out}{err}")
 
 
 def sdk_ping(path: Path, id: int) -> tuple[int, int]:
@@ -66,7 +70,7 @@ def test_standalone_emulator_answers_the_sdk_and_removes_its_links_on_a_signal(
         "7",
     )
     try:
-        wait_for([opencr, motors], proc)
+        wait_for_links([opencr, motors], proc)
         assert sdk_ping(opencr, 200) == (0x5000, sdk.COMM_SUCCESS)
         assert sdk_ping(motors, 1) == (1030, sdk.COMM_SUCCESS)  # Waffle: XM430-W210
         assert sdk_ping(motors, 2) == (1030, sdk.COMM_SUCCESS)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lidar_helpers import wait_for
+from waiting import wait_for
 
 from drivers.health import STALL_AFTER_S, Backoff, RateEstimator, percentiles
 from drivers.lds01 import LDS01Driver, encode_packet
@@ -109,11 +109,11 @@ async def test_a_connected_but_silent_lidar_shows_rate_zero_and_stalled_within_1
                          stall_timeout_s=10.0)  # fmt: skip
     task = asyncio.create_task(driver.run())
     try:
-        await wait_for(lambda: driver.connected)
+        await wait_for(lambda: driver.connected, timeout=10)
         for rev in range(12):  # 5 Hz for 2.4 s, then silence with the port open
             device.write(_revolution(rev))
             await asyncio.sleep(0.2)
-        await wait_for(lambda: len(scans) >= 10)
+        await wait_for(lambda: len(scans) >= 10, timeout=10)
         streaming = driver.status()
         await wait_for(lambda: driver.status()["stalled"], timeout=2.0)
         noticed = time.monotonic() - scans[-1]

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from lidar_helpers import decode_all, wait_for
+from lidar_helpers import decode_all
+from waiting import wait_for
 
 from drivers.lds01 import (
     PACKET_SIZE,
@@ -328,7 +329,7 @@ async def test_driver_sends_b_assembles_through_damage_and_sends_e(tmp_path: Pat
     driver = LDS01Driver(str(tmp_path / "lds"), on_scan=scans.append)
     task = asyncio.create_task(driver.run())
     try:
-        await wait_for(lambda: len(scans) >= 4)
+        await wait_for(lambda: len(scans) >= 4, timeout=10)
         status = driver.status()
     finally:
         await driver.stop()
@@ -352,7 +353,7 @@ async def test_driver_resends_b_when_the_stream_stalls(tmp_path: Path) -> None:
     driver = LDS01Driver(str(tmp_path / "lds"), on_scan=scans.append, stall_timeout_s=0.3)
     task = asyncio.create_task(driver.run())
     try:
-        await wait_for(lambda: len(scans) >= 3)
+        await wait_for(lambda: len(scans) >= 3, timeout=10)
     finally:
         await driver.stop()
         await task
@@ -372,12 +373,12 @@ async def test_driver_reconnects_when_the_port_disappears_and_returns(tmp_path: 
         await asyncio.sleep(0.3)  # port missing at first: the driver keeps trying
         assert driver.status()["open_failures"] >= 1 and not driver.connected
         dev.pty.open()
-        await wait_for(lambda: len(driver_scans) >= 2)
+        await wait_for(lambda: len(driver_scans) >= 2, timeout=10)
         dev.pty.unplug()
-        await wait_for(lambda: not driver.connected)
+        await wait_for(lambda: not driver.connected, timeout=10)
         n = len(driver_scans)
         dev.pty.plug()
-        await wait_for(lambda: len(driver_scans) >= n + 2)
+        await wait_for(lambda: len(driver_scans) >= n + 2, timeout=10)
         status = driver.status()
     finally:
         await driver.stop()
@@ -403,7 +404,7 @@ async def test_a_failing_callback_does_not_stop_the_driver(tmp_path: Path) -> No
     driver = LDS01Driver(str(tmp_path / "lds"), on_scan=bad)
     task = asyncio.create_task(driver.run())
     try:
-        await wait_for(lambda: len(seen) >= 3)
+        await wait_for(lambda: len(seen) >= 3, timeout=10)
     finally:
         await driver.stop()
         await task

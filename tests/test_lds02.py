@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from lidar_helpers import decode_all, wait_for
+from lidar_helpers import decode_all
+from waiting import wait_for
 
 from drivers.lds02 import (
     CRC8_TABLE,
@@ -260,18 +261,18 @@ async def test_driver_survives_junk_lost_bytes_stall_and_port_loss(tmp_path: Pat
     raw[40] = raw[40][:30] + raw[40][31:]  # a byte lost on the line
     raw[70] = raw[70] + b"\x54\x2c\x01\x02junk"
     try:
-        await wait_for(lambda: driver.connected)
+        await wait_for(lambda: driver.connected, timeout=10)
         await play(pty, b"".join(raw), chunks=300)
-        await wait_for(lambda: len(scans) >= 3)
+        await wait_for(lambda: len(scans) >= 3, timeout=10)
         await asyncio.sleep(0.5)  # stalled: reported, not fatal
         assert driver.status()["stalls"] >= 1 and driver.connected
         pty.unplug()
-        await wait_for(lambda: not driver.connected)
+        await wait_for(lambda: not driver.connected, timeout=10)
         pty.plug()
-        await wait_for(lambda: driver.connected)
+        await wait_for(lambda: driver.connected, timeout=10)
         n = len(scans)
         await play(pty, b"".join(frames_from(0, 34 * 3)), chunks=200)
-        await wait_for(lambda: len(scans) >= n + 2)
+        await wait_for(lambda: len(scans) >= n + 2, timeout=10)
         status = driver.status()
     finally:
         await driver.stop()

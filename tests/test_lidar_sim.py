@@ -7,12 +7,13 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import stats
+from waiting import wait_for
 
 from drivers.lds01 import LDS01Driver
 from drivers.lds02 import LDS02Driver
@@ -52,14 +53,6 @@ def sensor_origin(pose: tuple[float, float, float]) -> tuple[float, float, float
         y + BURGER.lidar_offset_x_m * math.sin(yaw),
         yaw,
     )
-
-
-async def wait_for(cond: Callable[[], bool], timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not reached in time")
-        await asyncio.sleep(0.02)
 
 
 @contextlib.asynccontextmanager
@@ -105,7 +98,7 @@ async def test_lds01_noise_off_every_reading_is_the_true_range_at_its_angle(tmp_
         scans,
         arrivals,
     ):
-        await wait_for(lambda: len(scans) >= 14)
+        await wait_for(lambda: len(scans) >= 14, timeout=15)
         status = driver.status()
     ox, oy, yaw = sensor_origin(pose)
     for s in scans:
@@ -135,7 +128,7 @@ async def test_lds02_noise_off_points_are_true_ranges_at_their_angles(tmp_path: 
         scans,
         arrivals,
     ):
-        await wait_for(lambda: len(scans) >= 14)
+        await wait_for(lambda: len(scans) >= 14, timeout=15)
         status = driver.status()
     ox, oy, yaw = sensor_origin(pose)
     for s in scans:
@@ -190,7 +183,7 @@ async def test_turtlebot3_world_noise_off(tmp_path: Path, kind: str) -> None:
     pose = (-2.0, -0.5, 0.0)  # the spawn pose
     robot = SimRobot(BURGER, pose)
     async with lidar(kind, tmp_path, robot, world, noise=LidarNoise.off()) as (_, _, scans, _):
-        await wait_for(lambda: len(scans) >= 3)
+        await wait_for(lambda: len(scans) >= 3, timeout=15)
     ox, oy, yaw = sensor_origin(pose)
     s = scans[-1]
     if kind == "lds01":
@@ -219,7 +212,7 @@ async def test_each_reading_is_taken_at_its_own_time_while_the_robot_moves(tmp_p
     robot.set_body_velocity(0.2, 1.5)
     room = CircleRoom(0.0, 0.0, 2.5)  # it turns on a 13 cm circle: every wall within 3.5 m
     async with lidar("lds01", tmp_path, robot, room, noise=LidarNoise.off()) as (_, _, scans, _):
-        await wait_for(lambda: len(scans) >= 4)
+        await wait_for(lambda: len(scans) >= 4, timeout=15)
     s = scans[-1]
     assert s.valid.all()
     times = s.beam_times()
@@ -321,7 +314,7 @@ async def test_default_noise_through_the_wire(tmp_path: Path) -> None:
         scans,
         _,
     ):
-        await wait_for(lambda: len(scans) >= 10)
+        await wait_for(lambda: len(scans) >= 10, timeout=15)
     ox, oy, yaw = sensor_origin(pose)
     r = np.concatenate([s.ranges for s in scans])
     truth = np.concatenate([room.raycast(ox, oy, yaw + s.angles(), 10.0) for s in scans])
@@ -393,16 +386,16 @@ async def test_autostart_and_lds02_streams_from_power_up_and_ignores_input(tmp_p
 async def test_driver_restarts_a_halted_unit_and_follows_a_replug(tmp_path: Path) -> None:
     robot = SimRobot(BURGER, (0.0, 0.0, 0.0))
     async with lidar("lds01", tmp_path, robot, CircleRoom()) as (sim, driver, scans, _):
-        await wait_for(lambda: len(scans) >= 2)
+        await wait_for(lambda: len(scans) >= 2, timeout=15)
         sim.halt()  # the unit stops streaming: after ~1 s the driver sends 'b' again
         n = len(scans)
-        await wait_for(lambda: driver.status()["stalls"] >= 1 and len(scans) >= n + 2)
+        await wait_for(lambda: driver.status()["stalls"] >= 1 and len(scans) >= n + 2, timeout=15)
         assert sim.commands["start"] >= 2
         sim.unplug()  # the USB cable: the unit loses power and waits for 'b' again
-        await wait_for(lambda: not driver.connected)
+        await wait_for(lambda: not driver.connected, timeout=15)
         n = len(scans)
         sim.plug()
-        await wait_for(lambda: len(scans) >= n + 2)
+        await wait_for(lambda: len(scans) >= n + 2, timeout=15)
         status = driver.status()
     assert status["reconnects"] >= 1 and status["start_commands"] >= 3
     assert sim.commands["stop"] >= 1  # 'e' on stop
@@ -434,7 +427,7 @@ async def test_emulated_robot_carries_the_lidar(tmp_path: Path, kind: str) -> No
         driver = Driver(str(tmp_path / "lidar"), on_scan=scans.append)
         task = asyncio.create_task(driver.run())
         try:
-            await wait_for(lambda: len(scans) >= 2)
+            await wait_for(lambda: len(scans) >= 2, timeout=15)
         finally:
             await driver.stop()
             await task

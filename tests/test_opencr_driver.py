@@ -17,6 +17,7 @@ from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 from wheel_helpers import (
     Muting,
     assert_pose_close,
@@ -25,7 +26,6 @@ from wheel_helpers import (
     drive_script,
     relative_pose,
     running,
-    wait_for,
 )
 
 from drivers.dynamixel import protocol as dxl

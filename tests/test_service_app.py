@@ -17,7 +17,8 @@ import signal
 from typing import Any
 
 import pytest
-from bridge_helpers import free_port, wait_for
+from bridge_helpers import free_port
+from waiting import wait_for
 
 from bridge.config import BridgeConfig, load_config
 from bridge.net.payloads import InitialPoseCommand

@@ -20,7 +20,8 @@ from typing import Any
 
 import pytest
 import zenoh
-from bridge_helpers import free_port, no_zenoh_leaks, wait_for
+from bridge_helpers import free_port
+from waiting import wait_for
 
 from bridge.config import load_config
 from bridge.net.payloads import InitialPoseCommand
@@ -29,8 +30,7 @@ from bridge.service.core import BridgeService
 from estimator.maps import builtin_map_path, load_map
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 
-pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_zenoh_leaks")]
-__all__ = ["no_zenoh_leaks"]
+pytestmark = pytest.mark.timeout(90)
 
 
 @dataclass

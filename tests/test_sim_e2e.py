@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from bridge_helpers import free_port, wait_for_sync
+from bridge_helpers import free_port
 from rosbags.typesys import Stores, get_typestore
+from waiting import wait_for_sync
 
 from bridge.net.rmw_zenoh import Attachment
 from bridge.net.ros2 import encode_twist

@@ -16,13 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from waiting import wait_for
 from wheel_helpers import (
     Muting,
     assert_pose_close,
     check_stall_and_jitter,
     drive_and_compare,
     running,
-    wait_for,
 )
 
 from drivers.dynamixel.client import PingInfo

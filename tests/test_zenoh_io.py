@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from bridge_helpers import free_port, no_zenoh_leaks, session_pair, wait_for, wait_for_sync
+from bridge_helpers import free_port, session_pair
 from rosbags.typesys import Stores, get_typestore
+from waiting import wait_for, wait_for_sync
 from zenoh import ext
 
 from bridge.config import Ros2Settings, ZenohSettings
@@ -34,8 +35,7 @@ from bridge.net.zenoh_io import (
     zenoh_config,
 )
 
-pytestmark = [pytest.mark.timeout(60), pytest.mark.usefixtures("no_zenoh_leaks")]
-__all__ = ["no_zenoh_leaks"]  # the fixture is used through pytestmark
+pytestmark = pytest.mark.timeout(60)
 
 ROOT = Path(__file__).resolve().parents[1]
 COV = [0.0] * 36

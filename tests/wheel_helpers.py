@@ -7,8 +7,10 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Iterable, Mapping
+from collections.abc import AsyncIterator, Iterable, Mapping
 from typing import Any
+
+from waiting import wait_for
 
 from drivers.dynamixel.errors import DeviceTimeoutError
 from drivers.samples import OdometrySample
@@ -20,14 +22,6 @@ from drivers.wheels.dynamixel import (
 from firmware_sim.emulator import EmulatedRobot
 
 Pose = tuple[float, float, float]
-
-
-async def wait_for(predicate: Callable[[], bool], timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not met in time")
-        await asyncio.sleep(0.01)
 
 
 @contextlib.asynccontextmanager
