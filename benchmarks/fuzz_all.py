@@ -49,7 +49,7 @@ def _print_result(r: Result) -> None:
     status = "ok" if not r.violations else f"{r.violations} VIOLATION(S)"
     print(
         f"{r.name:<20} {r.kind:<10} {r.inputs:>10} {r.rate:>11.0f} {r.wall_s:>8.1f}"
-        f" {r.slowest_ms:>9.1f} {r.rss_growth_mib:>8.1f}  {status}"
+        f" {r.slowest_cpu_ms:>7.1f}/{r.slowest_ms:<7.1f} {r.rss_growth_mib:>8.1f}  {status}"
     )
     errors = ", ".join(f"{kind} {n}" for kind, n in r.errors.most_common())
     print(f"{'':<20} errors seen: {errors or '-'}", flush=True)
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     print(command_line())
     print(
         f"{'parser':<20} {'kind':<10} {'inputs':>10} {'inputs/s':>11} {'wall s':>8}"
-        f" {'slowest ms':>9} {'RSS +MiB':>8}  violations"
+        f" {'slowest ms cpu/wall':>15} {'RSS +MiB':>8}  violations"
     )
     workdir = _scratch_dir()
     results: list[Result] = []

@@ -8,6 +8,9 @@ tells apart:
   counted, a reply that is not a valid packet, an accepted value out of range...);
 - anything else escaping the parser, or an input taking longer than the time bound (a
   SIGALRM watchdog interrupts a hang, the measured time catches a slow C call): violations.
+  The bound is on the CPU time of the input, so that a loaded machine, which stalls the
+  process, is not taken for a slow parser; a wall time of ten bounds is a hang whatever the
+  CPU did (a parser blocked on something).
 
 RSS is read from /proc after a warm-up and at the end; growth past ``max_rss_growth_mib`` is
 a violation too (unbounded buffering or caching).
@@ -70,7 +73,8 @@ class Result:
     kind: str
     inputs: int = 0
     wall_s: float = 0.0
-    slowest_ms: float = 0.0
+    slowest_ms: float = 0.0  # wall time: includes the stalls of a loaded machine
+    slowest_cpu_ms: float = 0.0  # CPU time, what the bound applies to
     rss_start_mib: float = 0.0
     rss_growth_mib: float = 0.0
     errors: Counter[str] = field(default_factory=Counter)
@@ -90,6 +94,7 @@ class Result:
             "wall_s": round(self.wall_s, 3),
             "inputs_per_s": round(self.rate, 1),
             "slowest_ms": round(self.slowest_ms, 3),
+            "slowest_cpu_ms": round(self.slowest_cpu_ms, 3),
             "rss_growth_mib": round(self.rss_growth_mib, 2),
             "errors": dict(self.errors.most_common()),
             "violations": self.violations,
@@ -117,6 +122,8 @@ def _label(exc: BaseException) -> str:
 def _where(exc: BaseException) -> str:
     """file:line of the innermost frame of the traceback (where the parser broke)."""
     frames = traceback.extract_tb(exc.__traceback__)
+    if isinstance(exc, InputTimeout):
+        frames = frames[:-1]  # the watchdog's own frame: show where the input was
     if not frames:
         return "?"
     last = frames[-1]
@@ -124,16 +131,20 @@ def _where(exc: BaseException) -> str:
 
 
 class _Watchdog:
-    """SIGALRM every ``tick_s``; raises InputTimeout in an input running past ``bound_s``."""
+    """SIGALRM every ``tick_s``; raises InputTimeout in an input past its bound (module doc)."""
 
     def __init__(self, bound_s: float, tick_s: float = 0.1) -> None:
         self.bound_s = bound_s
         self.tick_s = min(tick_s, bound_s / 4)
-        self.started: float | None = None
+        self.started: float | None = None  # perf_counter at the input's start
+        self.started_cpu = 0.0  # thread_time at the input's start
 
     def _on_alarm(self, signum: int, frame: object) -> None:
         started = self.started
-        if started is not None and time.perf_counter() - started > self.bound_s:
+        if started is None:
+            return
+        cpu = time.thread_time() - self.started_cpu
+        if cpu > self.bound_s or time.perf_counter() - started > 10 * self.bound_s:
             self.started = None
             raise InputTimeout
 
@@ -183,8 +194,10 @@ def fuzz_target(
             data = mutator.next()
             problem: str | None = None
             kind = ""
+            cpu0 = time.thread_time()
             t0 = perf()
             try:
+                dog.started_cpu = cpu0
                 dog.started = t0
                 try:
                     harness.run(data)
@@ -201,10 +214,12 @@ def fuzz_target(
                 problem = f"undocumented {type(exc).__name__}: {exc} ({_where(exc)})"
                 kind = f"{type(exc).__name__} at {_where(exc)}"
             elapsed = perf() - t0
-            if problem is None and elapsed > bound_s:
-                problem = f"slow: {elapsed:.2f} s for one input (bound {bound_s:g} s)"
+            cpu = time.thread_time() - cpu0
+            if problem is None and cpu > bound_s:
+                problem = f"slow: {cpu:.2f} s of CPU for one input (bound {bound_s:g} s)"
                 kind = "slow input"
             result.slowest_ms = max(result.slowest_ms, elapsed * 1000)
+            result.slowest_cpu_ms = max(result.slowest_cpu_ms, cpu * 1000)
             n += 1
             if problem is not None:
                 _record(result, kind, problem, data, n, crash_dir, max_examples)
