@@ -42,8 +42,8 @@ class Received:
     server_info: dict[str, Any] | None = None
 
 
-async def collect(url: str, topics: set[str], per_topic: int, timeout: float) -> Received:
-    """Subscribe to every channel; return once each of ``topics`` has ``per_topic`` messages."""
+async def collect(url: str, wanted: dict[str, int], timeout: float) -> Received:
+    """Subscribe to every channel; return once each topic of ``wanted`` has that many messages."""
     import websockets
 
     got = Received()
@@ -74,10 +74,15 @@ async def collect(url: str, topics: set[str], per_topic: int, timeout: float) ->
                 ch = got.channels[subs[sid]]
                 value = decoders[ch["id"]](bytes(frame[13:]))
                 got.by_topic.setdefault(ch["topic"], []).append((log_ns, value))
-                if all(len(got.by_topic.get(t, [])) >= per_topic for t in topics):
+                if all(len(got.by_topic.get(t, [])) >= n for t, n in wanted.items()):
                     return
 
-        await asyncio.wait_for(loop(), timeout)
+        try:
+            await asyncio.wait_for(loop(), timeout)
+        except TimeoutError:
+            counts = {t: len(v) for t, v in got.by_topic.items()}
+            advertised = sorted(ch["topic"] for ch in got.channels.values())
+            raise AssertionError(f"after {timeout} s: {counts}; advertised {advertised}") from None
     return got
 
 

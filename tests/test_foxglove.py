@@ -8,6 +8,7 @@ in-process; the second runs ``tb3-bridge sim --foxglove`` as a user would.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import socket
@@ -85,7 +86,9 @@ def test_every_channel_decodes_with_its_advertised_schema() -> None:
         assert any(f"ws://127.0.0.1:{port}" in line for line in lines)
         assert hub.feed is not None
         hub.call(_feed_bridge_payloads, hub.feed, time.monotonic() + 20)
-        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", LIVE_TOPICS, 1, timeout=20))
+        got = asyncio.run(
+            collect(f"ws://127.0.0.1:{port}", dict.fromkeys(LIVE_TOPICS, 1), timeout=20)
+        )
     finally:
         hub.stop()
     schemas = {ch["topic"]: ch["schemaName"] for ch in got.channels.values()}
@@ -144,8 +147,10 @@ def test_sim_serves_foxglove_with_the_recordings_topics(tmp_path: Any) -> None:
     )  # fmt: skip
     try:
         _wait_line(proc, f"ws://127.0.0.1:{port}", 30)
-        topics = LIVE_TOPICS
-        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", topics, 2, timeout=60))
+        wanted = dict.fromkeys(LIVE_TOPICS, 3) | {"/map": 1}  # the map: once, to who subscribes
+        started = time.monotonic()
+        got = asyncio.run(collect(f"ws://127.0.0.1:{port}", wanted, timeout=60))
+        print(f"all topics after {time.monotonic() - started:.1f} s")
     finally:
         proc.terminate()
         proc.wait(20)
@@ -154,3 +159,23 @@ def test_sim_serves_foxglove_with_the_recordings_topics(tmp_path: Any) -> None:
     assert math.hypot(est.x - truth.x, est.y - truth.y) < 0.5  # the sim localizes
     frames = {t.child_frame_id for _, m in got.by_topic["/tf"] for t in m.transforms}
     assert frames == {"odom", "base_footprint", "base_scan"}
+
+
+def test_the_shipped_layout_opens_every_topic_in_a_3d_panel() -> None:
+    from pathlib import Path
+
+    from bridge.view.foxglove import layout_json
+
+    shipped = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+    assert shipped.read_text() == layout_json(), "regenerate: python -m bridge.view.foxglove"
+    doc = json.loads(layout_json())
+    three_d = doc["configById"][doc["layout"]["first"]]
+    assert set(three_d["topics"]) == {
+        "/map",
+        "/scan",
+        "/particlecloud",
+        "/amcl_pose",
+        "/ground_truth",
+    }
+    assert three_d["followTf"] == "map"
+    assert doc["configById"][doc["layout"]["second"]]["topicPath"] == "/status"

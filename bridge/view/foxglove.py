@@ -27,6 +27,7 @@ other than the process's own namespace get ``/NS/...`` topics and ``NS/...`` fra
 from __future__ import annotations
 
 import bisect
+import json
 import logging
 import math
 from collections import deque
@@ -268,3 +269,66 @@ class FoxgloveOutput:
 
     def close(self) -> None:
         self.server.stop()
+
+
+def layout_json() -> str:
+    """The Foxglove layout of docs/foxglove-layout.json: a 3D panel with every topic above (and
+    the recordings' ``/scan``/``/amcl_pose``), top-down on the map frame, beside the status.
+    Regenerate with ``python -m bridge.view.foxglove > docs/foxglove-layout.json``."""
+    import foxglove.layouts as fl
+
+    topics: dict[str, Any] = {
+        TOPICS["map"]: fl.BaseRendererGridTopicSettings(
+            visible=True, color_mode="rgba-fields", draw_behind=True
+        ),
+        TOPICS["scan"]: fl.BaseRendererLaserScanTopicSettings(
+            visible=True, point_size=4, color_mode="flat", flat_color="#dc2626"
+        ),
+        TOPICS["particles"]: fl.BaseRendererPosesTopicSettings(
+            visible=True, type="arrow", arrow_scale=(0.12, 0.02, 0.02)
+        ),
+        TOPICS["pose"]: fl.BaseRendererPoseTopicSettings(
+            visible=True, type="arrow", color="#2563eb", show_covariance=True
+        ),
+        TOPICS["truth"]: fl.BaseRendererPoseTopicSettings(
+            visible=True, type="arrow", color="#16a34a"
+        ),
+    }
+    three_d = fl.ThreeDeePanel(
+        title="tb3-bridge: map, scan, particles, pose",
+        config=fl.ThreeDeeConfig(
+            follow_tf="map",
+            fixed_frame="map",
+            follow_mode="follow-none",
+            camera_state=fl.ThreeDeeCameraState(perspective=False, distance=12.0, phi=0.0),
+            topics=topics,
+        ),
+    )
+    panel = json.loads(three_d.to_json())
+    # the file format Foxglove exports and imports (Layouts → Import from file): panel configs by
+    # "Type!id", and the split between them; the 3D panel's config is the SDK's own
+    return (
+        json.dumps(
+            {
+                "configById": {
+                    "3D!tb3bridge": panel["config"],
+                    "RawMessages!tb3status": {"topicPath": TOPICS["status"]},
+                },
+                "globalVariables": {},
+                "userNodes": {},
+                "playbackConfig": {"speed": 1},
+                "layout": {
+                    "first": "3D!tb3bridge",
+                    "second": "RawMessages!tb3status",
+                    "direction": "row",
+                    "splitPercentage": 72,
+                },
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+
+
+if __name__ == "__main__":
+    print(layout_json(), end="")
