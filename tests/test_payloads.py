@@ -320,4 +320,11 @@ def test_counters_per_source_and_reason() -> None:
         "not_json": 2,
         "not_object": 1,
     }
-    assert d["initialpose"] == {"accepted": 0, "rejected": {"wrong_type": 1}, "last_error": "bad"}
+    assert d["initialpose"] == {
+        "accepted": 0,
+        "rejected": {"wrong_type": 1},
+        "superseded": 0,
+        "last_error": "bad",
+    }
+    c.supersede("cmd_vel")
+    assert c.as_dict()["cmd_vel"]["superseded"] == 1

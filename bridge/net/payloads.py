@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -85,35 +86,52 @@ class InitialPoseCommand:
 
 
 class InboundCounters:
-    """Accepted/rejected counts per inbound source (``cmd_vel``, ``initialpose``, ``ros2_cmd_vel``...)."""
+    """What became of every inbound message, per source (``cmd_vel``, ``initialpose``,
+    ``ros2_cmd_vel``...): accepted, rejected by reason, or superseded by a newer one before it
+    was read (latest-value hand-off, bridge/net/zenoh_io.py). Safe to update from any thread."""
 
     def __init__(self) -> None:
         self.accepted: Counter[str] = Counter()
         self.rejected: Counter[tuple[str, str]] = Counter()
+        self.superseded: Counter[str] = Counter()
         self.last_error: dict[str, str] = {}
+        self._lock = threading.Lock()
 
     def accept(self, source: str) -> None:
-        self.accepted[source] += 1
+        with self._lock:
+            self.accepted[source] += 1
 
     def reject(self, source: str, error: PayloadError) -> None:
-        self.rejected[(source, error.reason)] += 1
-        self.last_error[source] = str(error)
+        with self._lock:
+            self.rejected[(source, error.reason)] += 1
+            self.last_error[source] = str(error)
+
+    def supersede(self, source: str) -> None:
+        with self._lock:
+            self.superseded[source] += 1
 
     def rejected_total(self, source: str | None = None) -> int:
-        return sum(n for (src, _), n in self.rejected.items() if source is None or src == source)
+        with self._lock:
+            return sum(
+                n for (src, _), n in self.rejected.items() if source is None or src == source
+            )
 
     def as_dict(self) -> dict[str, Any]:
-        sources = sorted({*self.accepted, *(src for src, _ in self.rejected)})
-        return {
-            src: {
-                "accepted": self.accepted[src],
-                "rejected": {
-                    reason: n for (s, reason), n in sorted(self.rejected.items()) if s == src
-                },
-                "last_error": self.last_error.get(src),
+        with self._lock:
+            sources = sorted(
+                {*self.accepted, *self.superseded, *(src for src, _ in self.rejected)}
+            )
+            return {
+                src: {
+                    "accepted": self.accepted[src],
+                    "rejected": {
+                        reason: n for (s, reason), n in sorted(self.rejected.items()) if s == src
+                    },
+                    "superseded": self.superseded[src],
+                    "last_error": self.last_error.get(src),
+                }
+                for src in sources
             }
-            for src in sources
-        }
 
 
 class ScanLike(Protocol):

@@ -353,7 +353,8 @@ TOPICS = (POSE, ODOM, SCAN, PARTICLES, MAP, CMD_VEL, INITIALPOSE)
 OUTBOUND = (POSE, ODOM, SCAN, PARTICLES, MAP)
 
 # Zenoh thread → loop hand-off: (source name, decoder, payload bytes)
-Deliver = Callable[[str, Callable[[bytes], Any], bytes], None]
+# (source, decoder, payload): ZenohIO's inbound gate, called on a Zenoh thread
+Deliver = Callable[[str, Callable[[bytes], Any], "bytes | zenoh.ZBytes"], None]
 
 
 class _Put(Protocol):
@@ -459,7 +460,7 @@ class BridgeOutput(Ros2Output):
 
     def _declare_subscribers(self) -> list[Any]:
         def on(source: str, decoder: Callable[[bytes], Any]) -> Callable[[zenoh.Sample], None]:
-            return lambda sample: self._deliver(source, decoder, sample.payload.to_bytes())
+            return lambda sample: self._deliver(source, decoder, sample.payload)
 
         return [
             self._session.declare_subscriber(self.key(CMD_VEL), on("ros2_cmd_vel", decode_twist)),

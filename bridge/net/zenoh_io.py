@@ -33,7 +33,7 @@ from bridge.config import Ros2Settings, ZenohSettings, validate_namespace
 from bridge.net import payloads
 from bridge.net.payloads import CmdVel, InboundCounters, InitialPoseCommand, PayloadError, ScanLike
 from bridge.net.rmw_zenoh import RmwZenohOutput
-from bridge.net.ros2 import BridgeOutput, GridLike, Ros2Output
+from bridge.net.ros2 import BridgeOutput, Deliver, GridLike, Ros2Output
 
 __all__ = [
     "Keys",
@@ -193,6 +193,8 @@ class ZenohIO:
         self._on_initialpose = on_initialpose
         self._pose_seq = itertools.count(1)
         self._closed = False
+        self._mailbox: dict[str, tuple[Callable[[Any], None], Any]] = {}
+        self._mailbox_lock = threading.Lock()
         json_enc = zenoh.Encoding.APPLICATION_JSON
         k = self.keys
         self._pose_pub: Any = ext.declare_advanced_publisher(
@@ -225,31 +227,54 @@ class ZenohIO:
         self, source: str, decoder: Callable[[bytes], Any]
     ) -> Callable[[zenoh.Sample], None]:
         def callback(sample: zenoh.Sample) -> None:
-            self._deliver(source, decoder, sample.payload.to_bytes())
+            self._deliver(source, decoder, sample.payload)
 
         return callback
 
-    def _deliver(self, source: str, decoder: Callable[[bytes], Any], payload: bytes) -> None:
-        """Runs on a Zenoh thread: only schedule the work on the loop."""
-        with contextlib.suppress(RuntimeError):  # loop closed: we are shutting down
-            self._loop.call_soon_threadsafe(self._inbound, source, decoder, payload)
+    def _deliver(
+        self, source: str, decoder: Callable[[bytes], Any], payload: bytes | zenoh.ZBytes
+    ) -> None:
+        """Runs on a Zenoh thread; the one gate of every inbound message.
 
-    def _inbound(self, source: str, decoder: Callable[[bytes], Any], payload: bytes) -> None:
+        An oversized payload is refused before it is copied; the rest are decoded and
+        validated here (pure functions), so every message is counted by what became of it.
+        A valid command waits in a one-slot mailbox per source for the loop: a flood costs the
+        loop one wake-up per turn, never a growing queue, and a command replaced before the
+        loop read it counts as ``superseded`` (a newer velocity or pose makes it moot)."""
         if self._closed:
             return
         try:
-            value = decoder(payload)
-            handler: Callable[[Any], None] | None = (
-                self._on_cmd_vel if isinstance(value, CmdVel) else self._on_initialpose
-            )
+            if len(payload) > payloads.MAX_INBOUND_BYTES:
+                raise PayloadError(
+                    "too_large", f"{len(payload)} bytes exceed {payloads.MAX_INBOUND_BYTES}"
+                )
+            value = decoder(payload if isinstance(payload, bytes) else payload.to_bytes())
+            handler = self._on_cmd_vel if isinstance(value, CmdVel) else self._on_initialpose
             if handler is None:  # e.g. --cmd-vel off: motion input is refused, not ignored
                 raise PayloadError("disabled", f"{source} is not accepted by this bridge")
-            handler(value)
         except PayloadError as exc:
             self.counters.reject(source, exc)
             log.debug("rejected %s: %s", source, exc)
             return
-        except ValueError as exc:  # the handler refused it (e.g. outside what the robot accepts)
+        with self._mailbox_lock:
+            waiting = source in self._mailbox
+            self._mailbox[source] = (handler, value)
+        if waiting:  # the loop has not read the previous one: it takes this one instead
+            self.counters.supersede(source)
+            return
+        with contextlib.suppress(RuntimeError):  # loop closed: we are shutting down
+            self._loop.call_soon_threadsafe(self._drain, source)
+
+    def _drain(self, source: str) -> None:
+        """On the loop: hand the newest valid command of ``source`` to the service."""
+        with self._mailbox_lock:
+            item = self._mailbox.pop(source, None)
+        if item is None or self._closed:
+            return
+        handler, value = item
+        try:
+            handler(value)
+        except ValueError as exc:  # the handler refused it (e.g. the wheels are not ready)
             self.counters.reject(source, PayloadError("refused", str(exc)))
             return
         self.counters.accept(source)
@@ -334,7 +359,7 @@ def _make_ros2_output(
     session: zenoh.Session,
     namespace: str,
     settings: Ros2Settings | None,
-    deliver: Callable[[str, Callable[[bytes], Any], bytes], None],
+    deliver: Deliver,
 ) -> Ros2Output | None:
     if settings is None or settings.mode == "off":
         return None
