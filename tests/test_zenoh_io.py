@@ -31,7 +31,6 @@ from bridge.net.zenoh_io import (
     close_session,
     loopback_config,
     open_session,
-    open_sessions,
     zenoh_config,
 )
 
@@ -88,16 +87,6 @@ class Collector:
 
 
 # --- sessions and config ---------------------------------------------------------------------
-
-
-def test_open_sessions_registry_tracks_and_forgets_closed_sessions() -> None:
-    s = open_session(loopback_config())
-    assert s in open_sessions()
-    close_session(s)
-    assert s not in open_sessions()
-    with open_session(loopback_config()) as s2:  # zenoh's own `with` closes it too
-        assert s2 in open_sessions()
-    assert s2 not in open_sessions()
 
 
 def test_zenoh_config_passes_the_file_through_and_flags_win(tmp_path: Path) -> None:

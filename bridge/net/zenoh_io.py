@@ -1,8 +1,7 @@
 """Zenoh I/O: the one session of the process, the keys and JSON payloads documented in the README.
 
 - :func:`open_session` builds the Zenoh config from :class:`~bridge.config.ZenohSettings` (peer mode
-  unless told otherwise; ``--zenoh-config`` passed through, flags on top) and registers the session
-  so that :func:`open_sessions` can show leaks.
+  unless told otherwise; ``--zenoh-config`` passed through, flags on top).
 - :class:`ZenohIO` declares every publisher at start-up, the bridge's liveliness token, and the
   ``cmd_vel``/``initialpose`` subscriptions. Zenoh runs its callbacks on its own threads; they only
   hand the raw bytes to the asyncio loop (``call_soon_threadsafe``), where they are decoded,
@@ -42,14 +41,10 @@ __all__ = [
     "close_session",
     "loopback_config",
     "open_session",
-    "open_sessions",
     "zenoh_config",
 ]
 
 log = logging.getLogger(__name__)
-
-_sessions: list[zenoh.Session] = []
-_sessions_lock = threading.Lock()
 
 
 class ZenohSetupError(RuntimeError):
@@ -96,22 +91,12 @@ def open_session(config: ZenohSettings | zenoh.Config) -> zenoh.Session:
         session = zenoh.open(cfg)
     except zenoh.ZError as exc:
         raise ZenohSetupError(f"cannot open the Zenoh session: {exc}") from exc
-    with _sessions_lock:
-        _sessions.append(session)
     return session
-
-
-def open_sessions() -> list[zenoh.Session]:
-    """Sessions opened by :func:`open_session` and not closed yet (for leak checks)."""
-    with _sessions_lock:
-        _sessions[:] = [s for s in _sessions if not s.is_closed()]
-        return list(_sessions)
 
 
 def close_session(session: zenoh.Session) -> None:
     if not session.is_closed():
         session.close()
-    open_sessions()  # prune
 
 
 @dataclass(frozen=True, slots=True)
