@@ -5,6 +5,10 @@ The emulated lidar senses the built-in TurtleBot3 World *map* (``--world MAP.yam
 the bridge localizes on, so the accuracy check measures the bridge (drivers, timing, MCL), not
 the map: the ROBOTIS map itself is 1-8 cm off the Gazebo geometry of the default world (the
 beam model's best pose, measured at six places; docs/bridge.md), which would swamp a 5 cm bound.
+
+The two-process tests share one start-up (the module fixture ``two``) and run in file order,
+each checking one behaviour: rates, motion on cmd_vel, accuracy, stopping, malformed input,
+the rmw_zenoh layout, the emulator dying and coming back, and the ordered Ctrl-C.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -185,130 +190,182 @@ def _drive(
         time.sleep(0.1)
 
 
-@pytest.mark.timeout(300)
-def test_two_processes_accuracy_commands_restart_and_rmw_zenoh(tmp_path: Path) -> None:
+@dataclass
+class TwoProcesses:
+    """``python -m firmware_sim`` and ``tb3-bridge run`` as two processes, and a plain client
+    of both on 127.0.0.1."""
+
+    links: Path
+    running: list[Proc]
+    fw: Proc
+    br: Proc
+    client: Client
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoProcesses]:
+    """Started once for the tests below, in their order (the start-up takes up to a minute on a
+    loaded machine; the last test stops the bridge)."""
+    links = tmp_path_factory.mktemp("links")
     fw_port, br_port = free_port(), free_port()
     with procs() as running:
         fw = Proc(
             _firmware(
-                tmp_path, "--zenoh-listen", f"tcp/127.0.0.1:{fw_port}", "--zenoh-multicast", "off"
+                links, "--zenoh-listen", f"tcp/127.0.0.1:{fw_port}", "--zenoh-multicast", "off"
             )
         )
         running.append(fw)
         fw.wait_line("ready")
-        br = Proc(
-            _bridge(
-                tmp_path,
-                br_port,
-                "--zenoh-connect",
-                f"tcp/127.0.0.1:{fw_port}",
-                "--ros2",
-                "rmw_zenoh",
-            )
-        )
+        zenoh_args = ["--zenoh-connect", f"tcp/127.0.0.1:{fw_port}", "--ros2", "rmw_zenoh"]
+        br = Proc(_bridge(links, br_port, *zenoh_args, "--log-level", "info"))
         running.append(br)
         client = Client([f"tcp/127.0.0.1:{br_port}", f"tcp/127.0.0.1:{fw_port}"])
         try:
             wait_for_sync(lambda: client.rate("tb3/pose", 2.0) > 0, 60, "the first poses")
-            time.sleep(4.0)
-            # a pose per lidar revolution, at the scan rate
-            assert client.rate("tb3/pose", 4.0) >= 4.5, br.output()
-            assert client.rate("tb3/sim/ground_truth", 4.0) >= 20
-
-            # cmd_vel moves the emulated robot: a pure-pursuit patrol on the true pose, over Zenoh
-            patrol = default_patrol()
-            start_gt = client.json("tb3/sim/ground_truth")[-1]
-            driving_since = time.monotonic()
-            _drive(client, 35.0, lambda g: patrol.command((g["x"], g["y"], g["yaw"])))
-            gt = client.json("tb3/sim/ground_truth")
-            assert (
-                math.hypot(gt[-1]["x"] - start_gt["x"], gt[-1]["y"] - start_gt["y"]) > 0.5
-                or patrol.progress_m > 3
-            )
-
-            # after convergence (the first 15 s of driving) the pose follows the truth
-            errors = []
-            for pose in client.json("tb3/pose", since=driving_since + 15.0):
-                truth = _truth_at(gt, pose["stamp"])
-                if truth is not None:
-                    errors.append(
-                        (
-                            math.hypot(pose["x"] - truth[0], pose["y"] - truth[1]),
-                            abs(math.remainder(pose["yaw"] - truth[2], 2 * math.pi)),
-                        )
-                    )
-            err = np.array(errors)
-            assert len(err) >= 80
-            pos90, yaw90 = np.percentile(err[:, 0], 90), math.degrees(np.percentile(err[:, 1], 90))
-            print(
-                f"after convergence: position p50 {100 * np.median(err[:, 0]):.1f} cm, p90 {100 * pos90:.1f} cm, "
-                f"max {100 * err[:, 0].max():.1f} cm; yaw p90 {yaw90:.2f} deg ({len(err)} poses)"
-            )
-            assert pos90 < 0.05 and yaw90 < 2.0
-            assert err[:, 0].max() < 0.10
-
-            # stopping stops it within 0.6 s
-            client.session.put("tb3/cmd_vel", '{"linear": 0.0, "angular": 0.0}')
-            asked = time.time()
-            time.sleep(2.0)
-            gt = client.json("tb3/sim/ground_truth")
-            final = gt[-1]
-            moving = [
-                g["stamp"]
-                for g in gt
-                if math.hypot(g["x"] - final["x"], g["y"] - final["y"]) > 1e-3
-                or abs(math.remainder(g["yaw"] - final["yaw"], 2 * math.pi)) > 1e-3
-            ]
-            assert moving and moving[-1] - asked < 0.6
-
-            # malformed Zenoh input is rejected and counted
-            for bad in (
-                b"{",
-                b'{"linear": "x", "angular": 0}',
-                b'{"linear": NaN, "angular": 0}',
-                b'{"linear": 1e300, "angular": 0}',
-            ):
-                client.session.put("tb3/cmd_vel", bad)
-            wait_for_sync(lambda: _rejected(client) >= 4, 5, "rejections in NS/status")
-
-            # rmw_zenoh: keys, attachments, frame ids and stamps decode as ROS 2 would see them
-            _check_rmw_zenoh(client)
-
-            # the emulated robot dies and comes back: reported, reconnected, poses resume
-            assert fw.stop(signal.SIGTERM) == 0
-            wait_for_sync(
-                lambda: not _device(client, "lidar").get("connected", True),
-                10,
-                "lidar reported down",
-            )
-            wait_for_sync(
-                lambda: _last_pose_source(client) == "odometry", 10, "odometry-only poses"
-            )
-            time.sleep(1.5)
-            assert client.rate("tb3/pose", 1.0) >= 3.0  # the stream goes on, from odometry alone
-            fw2 = Proc(_firmware(tmp_path))
-            running.append(fw2)
-            fw2.wait_line("ready")
-            wait_for_sync(
-                lambda: (
-                    _device(client, "lidar").get("connected")
-                    and _device(client, "wheels").get("connected")
-                ),
-                30,
-                "devices reconnected",
-            )
-            wait_for_sync(lambda: _last_pose_source(client) == "mcl", 15, "scan-based poses again")
-            time.sleep(3.0)
-            assert client.rate("tb3/pose", 2.0) >= 4.5
-            assert (
-                _device(client, "lidar")["reconnects"] >= 1
-                and _device(client, "wheels")["reconnects"] >= 1
-            )
-            assert br.p.poll() is None  # the bridge never exits on its own
+            yield TwoProcesses(links, running, fw, br, client)
         finally:
             client.close()
-        assert br.stop(signal.SIGINT) == 0
-        assert any("stopped" in ln for ln in br.lines), br.output()
+
+
+@dataclass(frozen=True)
+class PatrolRun:
+    """35 s of pure-pursuit patrol on the true pose, commanded over NS/cmd_vel."""
+
+    start: dict[str, float]  # the true pose before
+    driving_since: float  # time.monotonic()
+    truth: list[dict[str, float]]  # every NS/sim/ground_truth sample so far
+    progress_m: float  # along the patrol path
+
+
+@pytest.fixture(scope="module")
+def patrol_run(two: TwoProcesses) -> PatrolRun:
+    patrol = default_patrol()
+    start = two.client.json("tb3/sim/ground_truth")[-1]
+    since = time.monotonic()
+    _drive(two.client, 35.0, lambda g: patrol.command((g["x"], g["y"], g["yaw"])))
+    return PatrolRun(start, since, two.client.json("tb3/sim/ground_truth"), patrol.progress_m)
+
+
+@pytest.mark.timeout(120)
+def test_a_pose_per_lidar_revolution_and_the_truth_at_25_hz(two: TwoProcesses) -> None:
+    time.sleep(4.0)
+    assert two.client.rate("tb3/pose", 4.0) >= 4.5, two.br.output()  # LDS-01: 5 revolutions/s
+    assert two.client.rate("tb3/sim/ground_truth", 4.0) >= 20
+
+
+@pytest.mark.timeout(150)
+def test_cmd_vel_over_zenoh_moves_the_emulated_robot(patrol_run: PatrolRun) -> None:
+    end, start = patrol_run.truth[-1], patrol_run.start
+    moved = math.hypot(end["x"] - start["x"], end["y"] - start["y"])
+    assert moved > 0.5 or patrol_run.progress_m > 3, (moved, patrol_run.progress_m)
+
+
+@pytest.mark.timeout(150)
+def test_after_convergence_the_pose_follows_the_truth(
+    two: TwoProcesses, patrol_run: PatrolRun
+) -> None:
+    errors = []  # after the first 15 s of driving: convergence is not tracking
+    for pose in two.client.json("tb3/pose", since=patrol_run.driving_since + 15.0):
+        truth = _truth_at(patrol_run.truth, pose["stamp"])
+        if truth is not None:
+            errors.append(
+                (
+                    math.hypot(pose["x"] - truth[0], pose["y"] - truth[1]),
+                    abs(math.remainder(pose["yaw"] - truth[2], 2 * math.pi)),
+                )
+            )
+    err = np.array(errors)
+    assert len(err) >= 80
+    pos90, yaw90 = np.percentile(err[:, 0], 90), math.degrees(np.percentile(err[:, 1], 90))
+    print(
+        f"after convergence: position p50 {100 * np.median(err[:, 0]):.1f} cm, p90 {100 * pos90:.1f} cm, "
+        f"max {100 * err[:, 0].max():.1f} cm; yaw p90 {yaw90:.2f} deg ({len(err)} poses)"
+    )
+    assert pos90 < 0.05 and yaw90 < 2.0
+    assert err[:, 0].max() < 0.10
+
+
+@pytest.mark.timeout(120)
+def test_a_zero_cmd_vel_stops_the_robot_within_0_6_s(two: TwoProcesses) -> None:
+    client = two.client
+    _drive(client, 1.5, lambda _: (0.1, 0.3))  # moving first
+    client.session.put("tb3/cmd_vel", '{"linear": 0.0, "angular": 0.0}')
+    asked = time.time()
+    time.sleep(2.0)
+    gt = client.json("tb3/sim/ground_truth")
+    final = gt[-1]
+    moving = [
+        g["stamp"]
+        for g in gt
+        if math.hypot(g["x"] - final["x"], g["y"] - final["y"]) > 1e-3
+        or abs(math.remainder(g["yaw"] - final["yaw"], 2 * math.pi)) > 1e-3
+    ]
+    assert moving and moving[-1] - asked < 0.6
+
+
+@pytest.mark.timeout(120)
+def test_malformed_cmd_vel_is_rejected_and_counted(two: TwoProcesses) -> None:
+    client = two.client
+    before = _rejected(client)
+    for bad in (
+        b"{",
+        b'{"linear": "x", "angular": 0}',
+        b'{"linear": NaN, "angular": 0}',
+        b'{"linear": 1e300, "angular": 0}',
+    ):
+        client.session.put("tb3/cmd_vel", bad)
+    wait_for_sync(lambda: _rejected(client) >= before + 4, 5, "4 more rejections in NS/status")
+
+
+@pytest.mark.timeout(120)
+def test_rmw_zenoh_keys_attachments_frames_and_tokens(two: TwoProcesses) -> None:
+    _check_rmw_zenoh(two.client)
+
+
+@pytest.mark.timeout(120)
+def test_a_dead_emulator_is_reported_and_odometry_poses_go_on(two: TwoProcesses) -> None:
+    client = two.client
+    assert two.fw.stop(signal.SIGTERM) == 0
+    wait_for_sync(
+        lambda: not _device(client, "lidar").get("connected", True), 10, "lidar reported down"
+    )
+    wait_for_sync(lambda: _last_pose_source(client) == "odometry", 10, "odometry-only poses")
+    time.sleep(1.5)
+    assert client.rate("tb3/pose", 1.0) >= 3.0  # the stream goes on, from odometry alone
+
+
+@pytest.mark.timeout(150)
+def test_a_restarted_emulator_is_reconnected_and_scan_poses_resume(two: TwoProcesses) -> None:
+    client = two.client
+    if two.fw.p.poll() is None:  # run on its own: the emulator has not died yet
+        two.fw.stop(signal.SIGTERM)
+    two.fw = Proc(_firmware(two.links))
+    two.running.append(two.fw)
+    two.fw.wait_line("ready")
+    wait_for_sync(
+        lambda: (
+            _device(client, "lidar").get("connected") and _device(client, "wheels").get("connected")
+        ),
+        30,
+        "devices reconnected",
+    )
+    wait_for_sync(lambda: _last_pose_source(client) == "mcl", 15, "scan-based poses again")
+    time.sleep(3.0)
+    assert client.rate("tb3/pose", 2.0) >= 4.5
+    assert (
+        _device(client, "lidar")["reconnects"] >= 1 and _device(client, "wheels")["reconnects"] >= 1
+    )
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_stops_the_bridge_in_order_with_status_0(two: TwoProcesses) -> None:
+    assert two.br.p.poll() is None, two.br.output()  # the bridge never exits on its own
+    assert two.br.stop(signal.SIGINT) == 0, two.br.output()
+    lines = two.br.lines
+    motors = [i for i, ln in enumerate(lines) if "wheels stopped (cmd_vel 0)" in ln]
+    lidar = [i for i, ln in enumerate(lines) if "lidar stopped ('e' sent)" in ln]
+    assert motors and lidar and motors[-1] < lidar[-1], two.br.output()
+    assert any("stopped (motors at 0, lidar stopped, Zenoh closed)" in ln for ln in lines)
 
 
 def _status(client: Client) -> dict[str, Any]:
@@ -424,6 +481,8 @@ def test_sim_command_duration_json_summary(tmp_path: Path) -> None:
         [
             str(BIN / "tb3-bridge"),
             "sim",
+            "--view",
+            "off",  # the default web view's port may be taken on this machine
             "--duration",
             "12",
             "--json",
@@ -450,6 +509,8 @@ def test_sim_ends_cleanly_on_ctrl_c(tmp_path: Path) -> None:
     argv = [
         str(BIN / "tb3-bridge"),
         "sim",
+        "--view",
+        "off",
         "--zenoh-multicast",
         "off",
         "--zenoh-listen",
