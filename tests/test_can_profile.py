@@ -267,6 +267,14 @@ def test_a_mapping_value_of_the_wrong_type_is_a_value_error(mapping: dict[str, o
         CanProfile.from_mapping(mapping)
 
 
+def test_a_mapping_file_that_is_not_json_is_a_value_error_naming_it(tmp_path: Path) -> None:
+    # found by benchmarks/fuzz_all.py: deep nesting raised RecursionError out of json
+    for name, data in (("deep.json", b"[" * 100_000), ("latin1.json", b'{"dbc": "\xe9"}')):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ValueError, match=f"{name}: cannot read CAN profile"):
+            CanProfile.load(tmp_path / name)
+
+
 def test_profile_errors_name_what_is_wrong(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown CAN profile keys"):
         CanProfile.from_mapping({"tick_per_rev": 1})

@@ -184,7 +184,8 @@ class CanProfile:
         p = Path(path)
         try:
             doc = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # JSONDecodeError, bad UTF-8,
+            # or arrays nested thousands deep (found by fuzzing)
             raise ValueError(f"{p}: cannot read CAN profile: {exc}") from exc
         if not isinstance(doc, dict):
             raise ValueError(f"{p}: a CAN profile is a JSON object")
