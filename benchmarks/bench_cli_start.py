@@ -3,9 +3,8 @@
     .venv/bin/python benchmarks/bench_cli_start.py [--runs 10] [--tree DIR ...]
 
 Each run is a fresh interpreter doing what the console script does (``from bridge.cli import
-main; main()``) with the source tree given by ``--tree`` first on ``sys.path`` (default: this
-checkout), so an older tree (``git archive COMMIT | tar -x -C DIR``) can be measured in the same
-run. The baseline is a bare ``python -c pass`` measured in the same loop; runs of the trees and
+main; main()``), for this checkout and for each ``--tree DIR`` (put first on ``sys.path``), so an
+older tree (``git archive COMMIT | tar -x -C DIR``) is measured in the same run. The baseline is a bare ``python -c pass`` measured in the same loop; runs of the trees and
 the baseline are interleaved, so a change in the machine's load hits them alike.
 """
 
@@ -39,8 +38,10 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--tree", type=Path, action="append", default=[], help="source tree to time")
     args = ap.parse_args()
-    trees: list[Path | None] = [*args.tree] or [None]
-    cases: dict[str, tuple[list[str], Path | None]] = {"python -c pass": ([sys.executable, "-c", "pass"], None)}
+    trees: list[Path | None] = [None, *args.tree]  # this checkout first
+    cases: dict[str, tuple[list[str], Path | None]] = {
+        "python -c pass": ([sys.executable, "-c", "pass"], None)
+    }
     for tree in trees:
         label = str(tree) if tree is not None else "this checkout"
         for sub in ([], ["record"]):
@@ -57,7 +58,9 @@ def main() -> None:
     print(command_line())
     for name, ts in times.items():
         ms = sorted(1000 * t for t in ts)
-        print(f"{name:60s} median {statistics.median(ms):6.0f} ms  (min {ms[0]:.0f}, max {ms[-1]:.0f}, n {len(ms)})")
+        print(
+            f"{name:60s} median {statistics.median(ms):6.0f} ms  (min {ms[0]:.0f}, max {ms[-1]:.0f}, n {len(ms)})"
+        )
 
 
 if __name__ == "__main__":
