@@ -22,13 +22,15 @@ import numpy as np
 from firmware_sim.grid_world import as_rays
 from firmware_sim.robot import Pose2D, SimRobot
 
-__all__ = ["FOOTPRINTS", "POSE_STEP_S", "FleetView", "FleetWorld", "Footprint", "RobotBody"]
+__all__ = ["FOOTPRINTS", "POSE_SLOT_S", "FleetView", "FleetWorld", "Footprint", "RobotBody"]
 
-# Bodies are placed at their pose at the reading's time to within POSE_STEP_S / 2 (one pose
-# per body per 5 ms of reading times): at TurtleBot3 speeds (≤ 0.26 m/s, ≤ 2.84 rad/s) that
-# is ≤ 0.7 mm of travel and ≤ 7 mrad of turn, below the lidars' 1 mm resolution at the edge
-# of a burger. An LDS-01 packet spans 3.3 ms and an LDS-02 frame 5.2 ms: one or two poses.
-POSE_STEP_S = 0.005
+# Bodies are placed where they were in the reading's 2 ms time slot: each body's box is
+# computed once per slot for every lidar of the fleet (FleetWorld._boxes_at), at the slot's
+# middle or the latest time known, so a reading sees a body as it was at most 2 ms from the
+# reading's own time: at TurtleBot3 speeds (≤ 0.26 m/s, ≤ 2.84 rad/s) ≤ 0.5 mm of travel and
+# ≤ 6 mrad of turn (≤ 0.8 mm at a Burger's corner), below the lidars' 1 mm resolution.
+POSE_SLOT_S = 0.002
+_KEPT_SLOTS = 128  # 256 ms of boxes: every lidar's packets, even after a late timer
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,10 +76,11 @@ class RobotBody:
     robot: SimRobot
     footprint: Footprint
 
-    def poses_at(self, times: np.ndarray) -> np.ndarray:
-        """(K, 3) poses at the given (K,) times (the body brought up to the latest first)."""
-        self.robot.advance(min(float(times.max()), self.robot.clock()))
-        return np.array([self.robot.pose_at(float(t)) for t in times])
+    def poses_at(self, times: Sequence[float], now: float | None = None) -> list[Pose2D]:
+        """Poses at the given times (the body brought up to the latest, at most ``now``)."""
+        robot = self.robot
+        robot.advance(min(max(times), robot.clock() if now is None else now))
+        return [robot.pose_at(t) for t in times]
 
 
 class FleetWorld:
@@ -90,6 +93,9 @@ class FleetWorld:
         self._half_x = np.array([f.length_m / 2 for f in fp])
         self._half_y = np.array([f.width_m / 2 for f in fp])
         self._centre_x = np.array([f.centre_x_m for f in fp])
+        self._radius = np.hypot(self._half_x, self._half_y)  # box centre to a corner
+        self._slots: dict[int, np.ndarray] = {}  # time slot -> (M, 4) boxes, oldest first
+        self._others_of: dict[int | None, np.ndarray] = {}
 
     @property
     def name(self) -> str:
@@ -115,29 +121,58 @@ class FleetWorld:
     ) -> np.ndarray:
         """(N,) distance to the first hit; bodies count only when ``t`` is given (the static
         world's rule for moving things), robot ``exclude`` not at all."""
-        out = np.asarray(self.base.raycast(ox, oy, angles, max_range, t), dtype=np.float64)
-        others = [i for i in range(len(self.bodies)) if i != exclude]
-        if t is None or not others:
+        x, y, a = _rays(ox, oy, angles)
+        out = np.asarray(self.base.raycast(x, y, a, max_range, t), dtype=np.float64)
+        others = self._others(exclude)
+        if t is None or len(others) == 0:
             return out
-        x, y, a = as_rays(ox, oy, angles)
-        times = np.broadcast_to(np.asarray(t, dtype=np.float64), x.shape).ravel()
-        poses = self._body_poses(others, times)  # (N, M, 3)
-        hit = _ray_boxes(
-            x, y, np.cos(a), np.sin(a), poses,
-            self._centre_x[others], self._half_x[others], self._half_y[others],
-        )  # fmt: skip
+        times = _times(t, x.shape)
+        boxes = self._boxes_for(times)[:, others]  # (N or 1, M, 4)
+        dx, dy = np.cos(a), np.sin(a)
+        near = _near_rays(x, y, dx, dy, boxes, self._radius[others])
+        if not near.any():  # most readings: no robot near any ray
+            return out
+        picked = others[near]
+        hit = _ray_boxes(x, y, dx, dy, boxes[:, near], self._half_x[picked], self._half_y[picked])
         hit[hit > max_range] = np.inf
         return np.minimum(out, hit)
 
-    def _body_poses(self, others: list[int], times: np.ndarray) -> np.ndarray:
-        """(N, M, 3): each listed body's pose at each ray's time, one pose per POSE_STEP_S."""
-        t0, t1 = float(times.min()), float(times.max())
-        buckets, inverse = np.unique(
-            ((times - t0) / POSE_STEP_S).astype(np.int64), return_inverse=True
+    def _boxes_for(self, times: np.ndarray) -> np.ndarray:
+        """(N, M, 4) the boxes each ray meets at its time, or (1, M, 4) when they share a slot."""
+        slots = np.floor(times / POSE_SLOT_S).astype(np.int64)
+        first, last = int(slots.min()), int(slots.max())
+        if first == last:  # one LDS-01 packet's readings mostly
+            return self._boxes_at(first)[None]
+        if last - first < 16:  # an LDS-01 packet spans 2 or 3 slots, an LDS-02 frame 3 or 4
+            table = np.array([self._boxes_at(k) for k in range(first, last + 1)])
+            return table[slots - first]
+        unique, inverse = np.unique(slots, return_inverse=True)
+        return np.array([self._boxes_at(int(k)) for k in unique])[inverse.ravel()]
+
+    def _others(self, exclude: int | None) -> np.ndarray:
+        """Indices of every body but ``exclude`` (kept per robot)."""
+        others = self._others_of.get(exclude)
+        if others is None:
+            others = np.array([i for i in range(len(self.bodies)) if i != exclude], dtype=np.intp)
+            self._others_of[exclude] = others
+        return others
+
+    def _boxes_at(self, slot: int) -> np.ndarray:
+        """(M, 4): every body's box centre x, y and heading cos, sin in time slot ``slot``."""
+        boxes = self._slots.get(slot)
+        if boxes is not None:
+            return boxes
+        now = self.bodies[0].robot.clock()
+        t = min((slot + 0.5) * POSE_SLOT_S, now)
+        poses = np.array([body.poses_at([t], now)[0] for body in self.bodies])
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        boxes = np.column_stack(
+            [poses[:, 0] + self._centre_x * c, poses[:, 1] + self._centre_x * s, c, s]
         )
-        ref = np.clip(t0 + (buckets + 0.5) * POSE_STEP_S, t0, t1)
-        table = np.stack([self.bodies[i].poses_at(ref) for i in others], axis=1)  # (B, M, 3)
-        return table[inverse.ravel()]
+        self._slots[slot] = boxes
+        while len(self._slots) > _KEPT_SLOTS:
+            del self._slots[next(iter(self._slots))]
+        return boxes
 
     def collides(
         self,
@@ -189,15 +224,46 @@ class FleetView:
         return getattr(self.fleet.base, name)
 
 
-def _ray_boxes(ox, oy, dx, dy, poses: np.ndarray, cx, hx, hy) -> np.ndarray:
+def _rays(ox, oy, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """as_rays, skipped for three (N,) float arrays already (what the lidars pass)."""
+    if (
+        isinstance(ox, np.ndarray)
+        and isinstance(oy, np.ndarray)
+        and isinstance(angles, np.ndarray)
+        and ox.ndim == 1
+        and ox.shape == oy.shape == angles.shape
+        and ox.dtype == oy.dtype == angles.dtype == np.float64
+    ):
+        return ox, oy, angles
+    return as_rays(ox, oy, angles)
+
+
+def _times(t: np.ndarray | float, shape: tuple[int, ...]) -> np.ndarray:
+    """One time per ray, (N,)."""
+    if isinstance(t, np.ndarray) and t.shape == shape and t.dtype == np.float64:
+        return t
+    return np.broadcast_to(np.asarray(t, dtype=np.float64), shape).ravel()
+
+
+def _near_rays(ox, oy, dx, dy, boxes: np.ndarray, radius) -> np.ndarray:
+    """(M,) whether any ray passes within ``radius`` of box j's centre, ahead of its origin
+    (a cheap superset of the boxes a ray can meet)."""
+    wx = boxes[..., 0] - ox[:, None]
+    wy = boxes[..., 1] - oy[:, None]
+    along = wx * dx[:, None] + wy * dy[:, None]
+    across = wx * dy[:, None] - wy * dx[:, None]
+    return ((np.abs(across) <= radius) & (along >= -radius)).any(axis=0)
+
+
+def _ray_boxes(ox, oy, dx, dy, boxes: np.ndarray, hx, hy) -> np.ndarray:
     """(N,) distance along unit rays to the nearest of M oriented boxes (slab test).
 
-    ``poses`` (N, M, 3) places box j for ray i; box j is centred ``cx[j]`` ahead of its pose
-    with half sizes hx[j], hy[j]. A ray starting inside a box sees the box's far side.
+    ``boxes`` (N or 1, M, 4) holds box j's centre x, y and heading cos, sin for ray i; its
+    half sizes are hx[j], hy[j]. A ray starting inside a box sees the box's far side.
     """
-    c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])
-    wx = ox[:, None] - (poses[..., 0] + cx * c)
-    wy = oy[:, None] - (poses[..., 1] + cx * s)
+    c, s = boxes[..., 2], boxes[..., 3]
+    wx = ox[:, None] - boxes[..., 0]
+    wy = oy[:, None] - boxes[..., 1]
     px, py = c * wx + s * wy, c * wy - s * wx  # origins in each box's frame
     lx, ly = c * dx[:, None] + s * dy[:, None], c * dy[:, None] - s * dx[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -214,7 +280,7 @@ def _ray_boxes(ox, oy, dx, dy, poses: np.ndarray, cx, hx, hy) -> np.ndarray:
 
 def _box_distance(x: float, y: float, body: RobotBody, t: float) -> float:
     """Distance from (x, y) to ``body``'s rectangle at time t (0 inside)."""
-    bx, by, yaw = body.poses_at(np.array([t]))[0]
+    bx, by, yaw = body.poses_at([t])[0]
     fp = body.footprint
     c, s = math.cos(yaw), math.sin(yaw)
     wx, wy = x - (bx + fp.centre_x_m * c), y - (by + fp.centre_x_m * s)

@@ -36,7 +36,13 @@ from firmware_sim.fleet import (
     robot_names,
     robot_seed,
 )
-from firmware_sim.fleet_world import FOOTPRINTS, FleetWorld, Footprint, RobotBody
+from firmware_sim.fleet_world import (
+    FOOTPRINTS,
+    POSE_SLOT_S,
+    FleetWorld,
+    Footprint,
+    RobotBody,
+)
 from firmware_sim.lidar_noise import LidarNoise
 from firmware_sim.start_poses import (
     DEFAULT_GAP_M,
@@ -271,6 +277,7 @@ def test_own_body_is_absent_from_its_own_view_and_others_follow_their_robots(
     np.testing.assert_array_equal(own, static)
     # move the Burger in front of the Waffle: the Waffle sees it there, the Burger not itself
     burger.robot.teleport((lx + math.cos(yaw), ly + math.sin(yaw), yaw + math.pi))
+    time.sleep(2 * POSE_SLOT_S)  # bodies are placed per 2 ms slot: look in a later one
     now = time.time()
     seen = fleet.world.seen_by(0).raycast(lx, ly, np.array([yaw]), 4.5, now)[0]
     fp = FOOTPRINTS["burger"]
