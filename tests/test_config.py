@@ -11,6 +11,7 @@ from bridge.config import (
     BridgeConfig,
     ConfigError,
     DeviceSettings,
+    ReplaySettings,
     ZenohSettings,
     load_config,
     parse_initial_pose,
@@ -193,3 +194,33 @@ def test_estimator_sections_are_passed_through_and_validated(tmp_path: Path) -> 
     toml.write_text("[beam_model]\nz_hit = 2.0\n")
     with pytest.raises(ConfigError, match=r"\[beam_model\]"):
         load_config("run", {}, toml)
+
+
+def test_replay_section_from_toml_with_its_poses_converted(tmp_path: Path) -> None:
+    toml = tmp_path / "replay.toml"
+    toml.write_text(
+        '[replay]\nlog = "~/run1.mcap"\nbeams = 90\nlaser_pose = [-0.032, 0, 0]\n'
+        'initial_std = "0.2,0.2,0.1"\nray_caster = "march"\nmap_check = false\n'
+    )
+    r = load_config("replay", toml_path=toml).replay
+    assert r.log == Path("~/run1.mcap").expanduser() and r.beams == 90
+    assert r.laser_pose == (-0.032, 0.0, 0.0) and r.initial_std == (0.2, 0.2, 0.1)
+    assert r.ray_caster == "march" and r.map_check is False
+    assert load_config("replay").replay == ReplaySettings()  # the defaults, written once
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('[replay]\nray_caster = "fast"\n', "replay.ray_caster"),
+        ("[replay]\nbeams = 0\n", "replay.beams"),
+        ("[replay]\nstart = -1.0\n", "replay.start"),
+        ('[replay]\nlaser_pose = "1,2"\n', "replay.laser_pose"),
+        ("[replay]\ninitial_std = [0.1, -0.1, 0.0]\n", "replay.initial_std"),
+    ],
+)
+def test_bad_replay_values_name_the_culprit(tmp_path: Path, text: str, needle: str) -> None:
+    toml = tmp_path / "bad.toml"
+    toml.write_text(text)
+    with pytest.raises(ConfigError, match=needle):
+        load_config("replay", toml_path=toml)

@@ -240,7 +240,7 @@ async def _run_with(shell: Shell, emu: EmulatedRobot, patrol: Patrol | None) -> 
     service.listeners.append(tracker.on_pose)
     started = time.monotonic()
     printer.message(
-        f"tb3-bridge sim: {emu.model.name} with {ecfg_lidar(config)} in {config.sim.world}, start ({sx:+.2f}, {sy:+.2f}, "
+        f"tb3-bridge sim: {emu.model.name} with {_lidar_label(config)} in {config.sim.world}, start ({sx:+.2f}, {sy:+.2f}, "
         f"{math.degrees(syaw):+.0f}°), drive {config.sim.drive}, Zenoh keys {config.namespace}/... (Ctrl-C to stop)"
     )
     # the sim's own tasks, in the service's group: stopped first on the way out, so nothing
@@ -265,7 +265,7 @@ async def _run_with(shell: Shell, emu: EmulatedRobot, patrol: Patrol | None) -> 
     return 0
 
 
-def ecfg_lidar(config: BridgeConfig) -> str:
+def _lidar_label(config: BridgeConfig) -> str:
     return config.devices.lidar_model.upper().replace("LDS0", "LDS-0")
 
 
