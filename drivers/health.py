@@ -7,7 +7,8 @@ One policy each, shared by the wheel sources (drivers/wheels/), the lidars
   back to 0.2 s once a session was established.
 - :class:`RateEstimator` — samples per second over the last ``window_s`` (2 s), which decays
   while no sample arrives and is 0 once the device is *stalled*: silent for more than
-  ``stall_after_s``.
+  ``stall_after_s`` — silent as the driver saw it while it ran (:class:`SilenceClock`): time
+  our own process did not run (a machine loaded beyond its cores) is not the device's silence.
 - :func:`percentiles` — ``{"p50", "p95", "p99", "max"}`` of a series (None when empty).
 
 The silence thresholds (see docs/health.md):
@@ -22,7 +23,8 @@ The silence thresholds (see docs/health.md):
   as stalled within 1 s.
 - ``RECONNECT_AFTER_S = 2.0`` s: silent that long, the session is closed and opened again
   (a device that rebooted or a server that went away). Four deadmen: a reconnection costs a
-  session set-up, so only a real fault should cause one.
+  session set-up, so only a real fault should cause one. It is counted with the same
+  :class:`SilenceClock`.
 """
 
 from __future__ import annotations
@@ -35,10 +37,12 @@ from collections.abc import Callable, Iterable
 __all__ = [
     "BACKOFF_INITIAL_S",
     "BACKOFF_MAX_S",
+    "MAX_LOOK_GAP_S",
     "RECONNECT_AFTER_S",
     "STALL_AFTER_S",
     "Backoff",
     "RateEstimator",
+    "SilenceClock",
     "percentiles",
 ]
 
@@ -47,6 +51,7 @@ BACKOFF_MAX_S = 2.0
 STALL_AFTER_S = 0.5  # = the cmd_vel deadman (drivers/velocity.py DEADMAN_TIMEOUT_S)
 RECONNECT_AFTER_S = 2.0  # silent this long: close the session and open it again
 RATE_WINDOW_S = 2.0
+MAX_LOOK_GAP_S = 0.15  # a gap between two looks of a driver counts at most this much silence
 
 
 class Backoff:
@@ -72,13 +77,46 @@ class Backoff:
         self._next = self.initial_s
 
 
-class RateEstimator:
-    """Events per second over a sliding window; 0 once silent for ``stall_after_s``.
+class SilenceClock:
+    """Seconds of silence the driver itself was awake to see.
 
-    ``tick()`` records an event at the clock's time. ``rate_hz()`` is (n − 1) / span of the
-    events within the last ``window_s``, where the span reaches to *now* once the silence
-    is longer than one mean interval: the figure decays while nothing arrives instead of
-    holding the last rate, and drops to 0 when the device is stalled.
+    ``reset()`` at an event; ``look()`` from every cycle of the driver. Each gap between two
+    looks counts at most ``max_look_gap_s``: a driver looks at least every 0.1 s (its cycle, or
+    one request with its retries), so a longer gap is time our process did not run (a loaded
+    machine, a long garbage collection) and says nothing about the device. A device that is
+    really silent while the driver runs accumulates silence at the wall clock's pace.
+    """
+
+    def __init__(
+        self, *, max_look_gap_s: float = MAX_LOOK_GAP_S, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.max_look_gap_s = float(max_look_gap_s)
+        self._clock = clock
+        self._quiet = 0.0
+        self._seen = clock()
+
+    def reset(self) -> None:
+        self._quiet = 0.0
+        self._seen = self._clock()
+
+    def look(self) -> None:
+        now = self._clock()
+        self._quiet += min(max(0.0, now - self._seen), self.max_look_gap_s)
+        self._seen = now
+
+    def seconds(self) -> float:
+        return self._quiet + min(max(0.0, self._clock() - self._seen), self.max_look_gap_s)
+
+
+class RateEstimator:
+    """Events per second over a sliding window, and the stall flag of the device sending them.
+
+    ``start()`` when a session begins (arms the stall flag), ``tick()`` at each event,
+    ``look()`` from every driver cycle. ``rate_hz()`` is (n − 1) / span of the events within
+    the last ``window_s``, where the span reaches to *now* once the silence is longer than one
+    mean interval: the figure decays while nothing arrives instead of holding the last rate,
+    and is 0 while stalled. ``stalled()``: armed, and silent for more than ``stall_after_s``
+    as the driver saw it (:class:`SilenceClock`).
     """
 
     def __init__(
@@ -86,6 +124,7 @@ class RateEstimator:
         *,
         window_s: float = RATE_WINDOW_S,
         stall_after_s: float = STALL_AFTER_S,
+        max_look_gap_s: float = MAX_LOOK_GAP_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (stall_after_s > 0 and window_s > 0):
@@ -93,20 +132,28 @@ class RateEstimator:
         self.window_s = float(window_s)
         self.stall_after_s = float(stall_after_s)
         self._clock = clock
+        self._silence = SilenceClock(max_look_gap_s=max_look_gap_s, clock=clock)
         self._times: deque[float] = deque()
         self._last: float | None = None
+        self._armed = False
         self.count = 0
+
+    def start(self) -> None:
+        """A new session: forget the window, arm the stall flag, silence counts from now."""
+        self._times.clear()
+        self._silence.reset()
+        self._armed = True
 
     def tick(self) -> None:
         now = self._clock()
         self._times.append(now)
         self._last = now
+        self._silence.reset()
         self.count += 1
         self._prune(now)
 
-    def reset(self) -> None:
-        """Forget the events (a new session); ``count`` and the last time are kept."""
-        self._times.clear()
+    def look(self) -> None:
+        self._silence.look()
 
     def _prune(self, now: float) -> None:
         times = self._times
@@ -114,17 +161,11 @@ class RateEstimator:
             times.popleft()
 
     def silence_s(self) -> float | None:
-        """Seconds since the last event (None before the first one)."""
+        """Wall-clock seconds since the last event (None before the first one)."""
         return None if self._last is None else max(0.0, self._clock() - self._last)
 
-    def stalled(self, since: float | None = None) -> bool:
-        """Silent for more than ``stall_after_s``. Before the first event: stalled once
-        ``stall_after_s`` has passed since ``since`` (e.g. the session start), if given."""
-        now = self._clock()
-        last = self._last
-        if since is not None and (last is None or since > last):
-            last = since
-        return last is not None and now - last > self.stall_after_s
+    def stalled(self) -> bool:
+        return self._armed and self._silence.seconds() > self.stall_after_s
 
     def rate_hz(self) -> float:
         now = self._clock()

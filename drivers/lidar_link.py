@@ -82,7 +82,6 @@ class SerialLidarDriver:
         self._bytes_in = 0  # of links already closed
         self._done = asyncio.Event()
         self._rate = RateEstimator()
-        self._opened_at = 0.0  # monotonic time of the current port's opening
         self._stalled = False
         self._stats: dict[str, Any] = {
             "connects": 0,
@@ -150,9 +149,10 @@ class SerialLidarDriver:
     @property
     def stalled(self) -> bool:
         """Connected, but no revolution for STALL_AFTER_S (since the last one or the opening)."""
-        return self.connected and self._rate.stalled(since=self._opened_at)
+        return self.connected and self._rate.stalled()
 
     def _update_stall(self) -> None:
+        self._rate.look()
         stalled = self.stalled
         if stalled and not self._stalled:
             self._stats["stalled_episodes"] += 1
@@ -201,8 +201,7 @@ class SerialLidarDriver:
     async def _serve(self, link: SerialLink) -> None:
         self._link = link
         self._reset_stream()
-        self._opened_at = time.monotonic()
-        self._rate.reset()
+        self._rate.start()
         self._stalled = False
         loop = asyncio.get_running_loop()
         last_valid = loop.time()

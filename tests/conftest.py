@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import asyncio
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
@@ -139,3 +141,17 @@ def warm_ray_casting_cache() -> None:
     from estimator.raycast import make_ray_caster
 
     make_ray_caster(load_map(builtin_map_path()), 3.5, "lut")
+
+
+@pytest.fixture
+def cpu_burners() -> Iterator[list[subprocess.Popen[bytes]]]:
+    """Two processes that each keep one core busy for the whole test (a loaded machine, e.g. a
+    2-core host running other work beside the bridge); always killed and reaped afterwards."""
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield burners
+    finally:
+        for proc in burners:
+            proc.kill()
+        for proc in burners:
+            proc.wait(10)

@@ -246,7 +246,7 @@ def test_run_with_can_encoders_against_the_emulator_process(tmp_path: Path) -> N
         with listening(f"tcp/127.0.0.1:{br_port}", f"tcp/127.0.0.1:{fw_port}") as client:
             _check_poses_and_driving(client, br)
             wheels = client.wheels()
-            assert wheels["bus"] == spec and wheels["encoders_up"], wheels
+            assert wheels["bus"] == spec and wheels["ready"], wheels
             assert wheels["rate_hz"] >= 40 and wheels["counters"]["crc_errors"] == 0, wheels
         assert br.stop(signal.SIGINT) == 0, br.output()
 
@@ -267,6 +267,96 @@ def test_run_with_xl430_motors_against_the_emulator_process(tmp_path: Path) -> N
             wheels = client.wheels()
             assert wheels["port"] == str(motors) and wheels["rate_hz"] >= 15, wheels
         assert br.stop(signal.SIGINT) == 0, br.output()
+
+
+# -- 4. under CPU load: every wheel source, no refused command, no down/up transition -------------
+
+LOAD_S = 30.0  # cmd_vel at 10 Hz for this long, beside two CPU-burning processes
+
+
+def _start_pair(source: str, tmp_path: Path, running: list[Proc]) -> tuple[Proc, int, int]:
+    """``python -m firmware_sim`` offering ``source`` and a lidar, then ``tb3-bridge run`` on
+    them; returns the bridge and both Zenoh ports."""
+    fw_port, br_port = free_port(), free_port()
+    lidar, link = tmp_path / "lidar", tmp_path / source
+    device = {
+        "can": ["--can", "socketcand:127.0.0.1:0"],
+        "opencr": ["--opencr-link", str(link)],
+        "motors": ["--motors-link", str(link)],
+    }[source]
+    fw = Proc(_firmware(*device, "--lidar-link", str(lidar), port=fw_port))
+    running.append(fw)
+    fw.wait_line("ready")
+    if source == "can":
+        spec = next(
+            m.group(1) for ln in fw.lines if (m := re.search(r"can on (socketcand:\S+)", ln))
+        )
+        wheels = ["--can", spec]
+    else:
+        wheels = [f"--{source}", str(link)]
+    br = Proc(_bridge(*wheels, lidar=lidar, port=br_port))
+    running.append(br)
+    return br, fw_port, br_port
+
+
+TRANSITIONS = ("stalls", "recoveries", "silences", "losses", "connect_failures", "reconnects")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("source", ["can", "opencr", "motors"])
+def test_wheel_source_under_cpu_load_takes_every_command_and_never_flaps(
+    tmp_path: Path, source: str, cpu_burners: list[Any]
+) -> None:
+    """Two CPU-burning processes beside the emulator and the bridge for 30 s of cmd_vel at
+    10 Hz: poses at >= 4.5 Hz, zero refused commands, and the wheel source never went down
+    (not ready, stalled, reconnected) in any NS/status of the window."""
+    with procs() as running:
+        br, fw_port, br_port = _start_pair(source, tmp_path, running)
+        with listening(f"tcp/127.0.0.1:{br_port}", f"tcp/127.0.0.1:{fw_port}") as client:
+            wait_for_sync(lambda: client.rate("pose", 2.0) > 0, 90, "the first poses")
+            wait_for_sync(lambda: client.wheels().get("ready"), 30, "the wheel source ready")
+            time.sleep(2.0)
+            before = client.wheels()["counters"]
+            t0 = time.monotonic()
+            sent = 0
+            while time.monotonic() - t0 < LOAD_S:  # turn on the spot, nodding back and forth
+                forward = 0.04 if int(time.monotonic() - t0) % 4 < 2 else -0.04
+                client.put("cmd_vel", {"linear": forward, "angular": 0.3})
+                sent += 1
+                time.sleep(0.1)
+            t1 = time.monotonic()
+            client.put("cmd_vel", {"linear": 0.0, "angular": 0.0})
+            sent += 1
+
+            def inbound() -> dict[str, Any]:
+                return client.last("status")["zenoh"]["inbound"]["cmd_vel"]
+
+            wait_for_sync(
+                lambda: inbound()["accepted"] + sum(inbound()["rejected"].values()) >= sent,
+                10,
+                "the counts",
+            )
+            window = [d for d in client.docs("status", since=t0) if d]
+            poses = len(client.docs("pose", since=t0)) - len(client.docs("pose", since=t1))
+            after = client.wheels()["counters"]
+            flaps = [
+                (d["devices"]["wheels"].get("ready"), d["devices"]["wheels"].get("stalled"))
+                for d in window
+                if not d["devices"]["wheels"].get("ready") or d["devices"]["wheels"].get("stalled")
+            ]
+            counts = inbound()
+        assert br.p.poll() is None, br.output()
+    rate = poses / (t1 - t0)
+    changed = {k: after[k] - before[k] for k in TRANSITIONS if after.get(k) != before.get(k)}
+    print(
+        f"{source} under load: {sent} cmd_vel sent, accepted {counts['accepted']}, rejected "
+        f"{counts['rejected']}; {poses} poses in {t1 - t0:.1f} s = {rate:.2f} Hz; "
+        f"{len(window)} status docs, not ready/stalled in {len(flaps)}; counter changes {changed}"
+    )
+    assert counts["accepted"] == sent and not counts["rejected"], counts
+    assert not flaps and not changed, (flaps, changed)
+    assert rate >= MIN_POSE_RATE_HZ, rate
 
 
 # -- 4. python -m firmware_sim --lidar-autostart ----------------------------------------------------

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 from waiting import wait_for
 
-from drivers.health import STALL_AFTER_S, Backoff, RateEstimator, percentiles
+from drivers.health import (
+    MAX_LOOK_GAP_S,
+    STALL_AFTER_S,
+    Backoff,
+    RateEstimator,
+    SilenceClock,
+    percentiles,
+)
 from drivers.lds01 import LDS01Driver, encode_packet
 from drivers.velocity import DEADMAN_TIMEOUT_S
 from firmware_sim.pty import PtyDevice
@@ -36,37 +43,68 @@ def test_backoff_doubles_to_its_limit_and_resets() -> None:
         Backoff(2.0, 1.0)
 
 
+def looking(clock: FakeClock, rate: RateEstimator, seconds: float, step: float = 0.01) -> None:
+    """The driver's cycle: time passes and the driver looks every ``step``."""
+    for _ in range(round(seconds / step)):
+        clock.now += step
+        rate.look()
+
+
 def test_rate_is_exact_while_steady_then_decays_and_is_zero_once_stalled() -> None:
     clock = FakeClock()
     rate = RateEstimator(clock=clock)
     assert rate.rate_hz() == 0.0 and not rate.stalled() and rate.silence_s() is None
+    rate.start()
     for _ in range(41):  # 20 Hz for 2 s
         rate.tick()
-        clock.now += 0.05
+        looking(clock, rate, 0.05)
     clock.now -= 0.05
     assert rate.rate_hz() == pytest.approx(20.0)
-    clock.now += 0.1  # two periods without a sample: the figure already falls
+    looking(clock, rate, 0.1)  # two periods without a sample: the figure already falls
     first = rate.rate_hz()
-    clock.now += 0.2
+    looking(clock, rate, 0.2)
     second = rate.rate_hz()
     assert 20.0 > first > second > 0.0 and not rate.stalled()
-    clock.now += STALL_AFTER_S  # 0.8 s of silence in all
+    looking(clock, rate, 0.26)  # 0.56 s of silence in all
     assert rate.stalled() and rate.rate_hz() == 0.0
-    assert rate.silence_s() == pytest.approx(0.8)
+    assert rate.silence_s() == pytest.approx(0.56)
     rate.tick()  # one sample ends the stall; the rate counts the gap within the 2 s window
     assert not rate.stalled() and 0.0 < rate.rate_hz() < 20.0
-    clock.now += 2.5
+    looking(clock, rate, 2.5)
     assert rate.rate_hz() == 0.0 and rate.stalled()
 
 
-def test_stalled_before_the_first_event_counts_from_a_given_start() -> None:
+def test_a_session_that_never_delivers_is_stalled_from_its_start() -> None:
     clock = FakeClock()
     rate = RateEstimator(clock=clock)
-    start = clock.now
-    clock.now += 0.4
-    assert not rate.stalled(since=start)
-    clock.now += 0.2
-    assert rate.stalled(since=start) and not rate.stalled()
+    looking(clock, rate, 1.0)
+    assert not rate.stalled()  # not armed: no session yet
+    rate.start()
+    looking(clock, rate, 0.4)
+    assert not rate.stalled()
+    looking(clock, rate, 0.2)
+    assert rate.stalled()
+
+
+def test_time_our_process_did_not_run_is_not_the_devices_silence() -> None:
+    """A 2 s gap between two looks (the process starved) counts as MAX_LOOK_GAP_S only: the
+    device is not stalled for it; a device silent while the driver runs still is."""
+    clock = FakeClock()
+    rate = RateEstimator(clock=clock)
+    rate.start()
+    rate.tick()
+    clock.now += 2.0
+    rate.look()
+    assert not rate.stalled() and rate.silence_s() == pytest.approx(2.0)
+    rate.tick()  # the backlog arrives as the process runs again
+    looking(clock, rate, STALL_AFTER_S + 0.04)
+    assert rate.stalled()
+    quiet = SilenceClock(clock=clock)
+    clock.now += 5.0
+    assert quiet.seconds() == pytest.approx(MAX_LOOK_GAP_S)
+    quiet.look()
+    quiet.reset()
+    assert quiet.seconds() == 0.0
 
 
 def test_the_stall_threshold_is_the_deadman() -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Generic, TypeVar
@@ -37,6 +36,7 @@ from drivers.health import (
     STALL_AFTER_S,
     Backoff,
     RateEstimator,
+    SilenceClock,
 )
 
 __all__ = [
@@ -93,12 +93,10 @@ class SupervisedDevice(Generic[ConnT]):
         self._rate = RateEstimator(stall_after_s=stall_after_s)
         self._state = "idle"
         self._session_up = False
-        self._session_started = 0.0
         self._session_samples = 0
         self._stalled = False
         self._last_error: str | None = None
-        self._last_alive = 0.0
-        self._last_sample_t = 0.0
+        self._quiet = SilenceClock()  # since the last sign of life (a reply, a frame)
         self._stopping = asyncio.Event()
         self._wakeup = asyncio.Event()
         self._done = asyncio.Event()
@@ -140,8 +138,8 @@ class SupervisedDevice(Generic[ConnT]):
     @property
     def stalled(self) -> bool:
         """Connected, but no sample for ``stall_after_s`` (since the last one, or since the
-        session began)."""
-        return self._session_up and self._rate.stalled(since=self._session_started)
+        session began), as the driver saw it (drivers.health.SilenceClock)."""
+        return self._session_up and self._rate.stalled()
 
     @property
     def ready(self) -> bool:
@@ -215,10 +213,9 @@ class SupervisedDevice(Generic[ConnT]):
         self.counters.connects += 1
         if self.counters.connects > 1:
             self.counters.reconnects += 1
-        self._session_started = self._rate_clock()
         self._session_samples = 0
         self._stalled = False
-        self._rate.reset()
+        self._rate.start()
         self._session_up = True
         self._state = "connected"
 
@@ -261,28 +258,27 @@ class SupervisedDevice(Generic[ConnT]):
         """Called by a session before it looks at its inputs, so no wake-up is lost."""
         self._wakeup.clear()
 
-    @staticmethod
-    def _rate_clock() -> float:
-        return time.monotonic()
-
     def _alive(self) -> None:
         """The device just proved it is there (a correct reply, a frame)."""
-        self._last_alive = self._rate_clock()
+        self._quiet.reset()
 
     def _watch(self) -> None:
         """Called by the session every cycle: stall edges; silence ends the session."""
         self._update_stall()
-        quiet = self._rate_clock() - self._last_alive
+        self._quiet.look()
+        quiet = self._quiet.seconds()
         if quiet > self._silence_timeout_s:
             raise DeviceSilentError(f"{self.name}: no sign of life for {quiet:.1f} s")
 
     def _update_stall(self) -> None:
         """Count and report the beginning of a stall (from the session and from status())."""
+        self._rate.look()
         stalled = self.stalled
         if stalled and not self._stalled:
             self.counters.stalls += 1
-            quiet = self._rate_clock() - max(self._session_started, self._last_sample_t)
-            self._last_error = f"stalled: no samples for {quiet:.2f} s"
+            silence = self._rate.silence_s()
+            since = f"{silence:.2f} s" if silence is not None else "the session began"
+            self._last_error = f"stalled: no samples for {since}"
             log.warning("%s: %s", self.name, self._last_error)
             self._on_stall()
         self._stalled = stalled
@@ -306,7 +302,6 @@ class SupervisedDevice(Generic[ConnT]):
         self._session_samples += 1
         self._rate.tick()
         self._alive()
-        self._last_sample_t = self._last_alive
         if self._stalled:
             self._stalled = False
             self.counters.recoveries += 1
