@@ -130,7 +130,7 @@ class ReplayPacer:
         with self._cond:
             pending, self._pending = self._pending, None
         if pending is not None:
-            localizer.initialize(pending)
+            _initialize(localizer, pending)
             self.initializations += 1
         self._wait(stamp)
         if index + 1 == total:
@@ -201,15 +201,29 @@ class ReplayPacer:
             self._push("status", payloads.encode_status(status))
 
 
+def _initialize(localizer: Any, cmd: payloads.InitialPoseCommand) -> None:
+    """A validated initial pose, as the Localizer takes it (x, y, yaw block of the covariance)."""
+    if cmd.global_localization:
+        localizer.initialize_global()
+        return
+    cov = None
+    if cmd.covariance is not None:
+        idx = [0, 1, 5]
+        cov = np.asarray(cmd.covariance, dtype=np.float64).reshape(6, 6)[np.ix_(idx, idx)]
+    localizer.initialize_pose((cmd.x, cmd.y, cmd.yaw), cov)
+
+
 @contextlib.contextmanager
 def replay_views(
     config: BridgeConfig,
     grid: Any,
     laser: tuple[float, float, float] | None,
     say: Callable[[str], None],
+    *,
+    linger: bool = False,
 ) -> Iterator[ReplayPacer | None]:
     """The replay's hook (None without --view, --foxglove and --speed) and its views. With the
-    web page, the views stay up after the last scan until Ctrl-C, to look at the end."""
+    web page and ``linger``, the views stay up after the last scan until Ctrl-C."""
     v = config.view
     web = v.web not in (None, "off")
     views = web or v.foxglove not in (None, "off")
@@ -232,7 +246,7 @@ def replay_views(
         say(line)
     try:
         yield pacer
-        if web:
+        if web and linger:
             say("replay finished; the live view stays up (Ctrl-C to quit)")
             with contextlib.suppress(KeyboardInterrupt):
                 while True:

@@ -66,17 +66,19 @@ class Client:
         self.sent = 0
         self.dropped = 0
         self.thinned = 0
+        self.dropped_by_topic: dict[str, int] = {}
         self.driving: str | None = None  # the namespace this browser last sent a moving cmd_vel to
 
     def offer(self, key: tuple[str, str], text: str) -> None:
         if key in self.slots:
-            # replaced before it went out: by the topic's rate limit (thinned), or because this
-            # browser has not taken the last one yet (dropped: it is slower than the data)
-            period = MIN_PERIOD_S.get(key[1], 0.0)
-            if time.monotonic() - self.last_sent.get(key, -math.inf) < period:
+            # replaced before it went out: on a rate-limited topic that is the limit at work
+            # (thinned); elsewhere this browser has not taken the last one yet (dropped: it, or
+            # its network, is slower than the data)
+            if key[1] in MIN_PERIOD_S:
                 self.thinned += 1
             else:
                 self.dropped += 1
+                self.dropped_by_topic[key[1]] = self.dropped_by_topic.get(key[1], 0) + 1
         self.slots[key] = text
         self.wake.set()
 
@@ -147,6 +149,7 @@ class _State:
                     "n": c.number,
                     "sent": c.sent,
                     "dropped": c.dropped,
+                    "dropped_by_topic": c.dropped_by_topic,
                     "thinned": c.thinned,
                     "queued": len(c.slots),
                 }
@@ -250,7 +253,8 @@ async def _close_clients(state: _State) -> None:
 
 
 async def _websocket(request: web.Request, state: _State) -> web.WebSocketResponse:
-    ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_WS_MESSAGE_BYTES)
+    # no permessage-deflate: a scan is ~8 kB at 5 Hz, and compressing costs the host CPU
+    ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_WS_MESSAGE_BYTES, compress=False)
     await ws.prepare(request)
     state.numbers += 1
     client = Client(ws, state.numbers)

@@ -11,6 +11,7 @@ const TELEOP_PERIOD_MS = 100; // well inside the bridge's 0.5 s velocity deadman
 const TELEOP_LINEAR = 0.15; // m/s (Burger's limit: 0.22)
 const TELEOP_ANGULAR = 1.0; // rad/s
 const LIDAR_SILENT_S = 1.0;
+const TRAIL = 3000; // estimates kept for the path drawn behind the robot (10 min at 5 Hz)
 
 const S = (window.tb3view = {
   connected: false, mode: null, teleop: false, hello: null, map: null, mapImage: null,
@@ -39,7 +40,7 @@ const now = () => performance.now() / 1000;
 
 function robot(ns) {
   if (!S.robots[ns]) {
-    S.robots[ns] = { ns, pose: null, poses: [], scan: null, particles: null, status: null,
+    S.robots[ns] = { ns, pose: null, poses: [], trail: [], scan: null, particles: null, status: null,
       truth: null, truths: [], odom: null, poseTimes: [], scanTimes: [], lastScanAt: 0 };
   }
   return S.robots[ns];
@@ -81,6 +82,7 @@ function handle(msg) {
   switch (msg.t) {
     case "pose":
       r.pose = d; r.poses.push(d); if (r.poses.length > 20) r.poses.shift();
+      if (d.x !== null && d.y !== null) { r.trail.push([d.x, d.y]); if (r.trail.length > TRAIL) r.trail.shift(); }
       r.poseTimes.push(t); trim(r.poseTimes, t);
       break;
     case "scan":
@@ -294,6 +296,7 @@ function frame() {
     const r = S.robots[ns];
     if (!r) continue;
     const selected = ns === S.selected;
+    drawTrail(r, selected);
     if (selected) { drawParticles(r); drawScan(r); }
     if (S.mode === "sim") drawTruth(r);
     drawEstimate(r, selected);
@@ -347,6 +350,20 @@ function drawScaleBar(h) {
   ctx.fillText(step >= 1 ? `${step} m` : `${Math.round(step * 100)} cm`, x + px + 8, y);
   ctx.fillStyle = "#6b7482";
   ctx.fillText(`grid ${S.gridStep >= 1 ? S.gridStep + " m" : Math.round(S.gridStep * 100) + " cm"}`, x, y - 8);
+}
+
+function drawTrail(r, selected) {
+  if (r.trail.length < 2) return;
+  ctx.save();
+  ctx.strokeStyle = selected ? "rgba(37,99,235,.45)" : "rgba(71,85,105,.35)";
+  ctx.lineWidth = 2; ctx.lineJoin = "round";
+  ctx.beginPath();
+  r.trail.forEach(([x, y], i) => {
+    const s = worldToScreen(x, y);
+    if (i) ctx.lineTo(s.x, s.y); else ctx.moveTo(s.x, s.y);
+  });
+  ctx.stroke();
+  ctx.restore();
 }
 
 function drawParticles(r) {
@@ -512,6 +529,13 @@ function panel() {
 
 function health(st) {
   if (!st) return;
+  if (!Object.keys(st.devices || {}).length) {
+    $("devices").innerHTML = `<tr><td class="note">no devices (${esc(String(st.command || S.mode))})</td></tr>`;
+  } else healthDevices(st);
+  healthRest(st);
+}
+
+function healthDevices(st) {
   const rows = ['<tr><th>device</th><th>state</th><th>rate</th><th>restarts</th></tr>'];
   for (const [name, d] of Object.entries(st.devices || {})) {
     const ok = !!d.connected;
@@ -521,6 +545,9 @@ function health(st) {
     if (err) rows.push(`<tr><td colspan="4" class="err">${esc(String(err))}</td></tr>`);
   }
   $("devices").innerHTML = rows.join("");
+}
+
+function healthRest(st) {
   const lat = (st.pose && st.pose.latency_ms) || {};
   $("latency").textContent = `${fmt(lat.p50, 0)} / ${fmt(lat.p99, 0)} ms`;
   const e = st.estimator || {};
