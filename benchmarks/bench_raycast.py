@@ -1,12 +1,19 @@
 """Ray-casting benchmark: rays/s, build time, memory and error of each method.
 
-    .venv/bin/python benchmarks/bench_raycast.py [--maps turtlebot3_world office_rplidar]
-        [--poses 2000] [--beams 60] [--repeats 7] [--max-range 3.5]
+    .venv/bin/python benchmarks/bench_raycast.py [--maps turtlebot3_world office aces]
+        [--poses 2000] [--beams 60] [--repeats 7] [--max-range 3.5] [--budget-mb 256]
+
+Maps: a built-in map by name; ``office`` — estimator.raycast.office_map(seed 0), a 1000 × 1000
+office floor at 5 cm generated here (``office:SEED:SIZE`` for others); ``aces`` — the ACES
+building map made from the shipped log by ``tb3-bridge map-from-log`` (built once into the
+ray-casting cache folder, then reused); or a MAP.yaml path.
 
 Rays are cast the way the beam model casts them: M poses at uniformly random points of
 free cells × B beams evenly spaced over 360°. Build times are measured without the disk
 cache (a fresh build) and with it (a second construction loads the cached table).
 The error columns compare each method with ``raycast_reference`` on 20 000 random rays.
+Baselines in the same run: the loop reference, the exact traversal, marching, and the LUT
+as the service built it before "auto" (``"lut"`` defaults: 64 MiB, 16-bit entries).
 """
 
 from __future__ import annotations
@@ -23,12 +30,20 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 from _machine import machine_line  # noqa: E402
 
 from estimator.maps import OccupancyGrid, builtin_map_path, load_map  # noqa: E402
-from estimator.raycast import RayCaster, make_ray_caster, raycast_reference  # noqa: E402
+from estimator.raycast import (  # noqa: E402
+    LutRayCaster,
+    RayCaster,
+    default_cache_dir,
+    make_ray_caster,
+    office_map,
+    raycast_reference,
+)
 from estimator.sensors import BeamModel, BeamModelParams, LikelihoodFieldModel  # noqa: E402
 
 
@@ -60,8 +75,50 @@ def error_stats(
     return f"{100 * np.mean(err <= res):5.1f} % | {100 * np.mean(err <= 2 * res):5.1f} % | {1000 * np.median(err):6.2f}"
 
 
+def load_bench_map(name: str) -> OccupancyGrid:
+    """A built-in map, ``office[:SEED[:SIZE]]``, ``aces`` (map-from-log, cached) or a MAP.yaml."""
+    if name.startswith("office"):
+        _, seed, size = (name.split(":") + ["0", "1000"])[:3] if ":" in name else ("", "0", "1000")
+        return office_map(int(seed), int(size))
+    if name == "aces":
+        path = default_cache_dir() / "maps" / "aces.yaml"
+        if not path.is_file():
+            from bridge.cli import main as tb3_bridge  # the benchmark builds it as a user would
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            log = Path(__file__).resolve().parents[1] / "data/logs/aces/aces-corrected.log.gz"
+            print(f"building the ACES map: tb3-bridge map-from-log {log} --out {path}")
+            if tb3_bridge(["map-from-log", str(log), "--out", str(path)]) != 0:
+                raise SystemExit("map-from-log failed")
+        return load_map(path)
+    if name.endswith(".yaml"):
+        return load_map(name)
+    return load_map(builtin_map_path(name))
+
+
+def variants(args: argparse.Namespace, cache: Path) -> list[tuple[str, str, dict[str, Any]]]:
+    """(label, method, keywords) of each caster measured on every map, baselines first."""
+    budget = int(args.budget_mb * 2**20)
+    return [
+        ("exact", "exact", {}),
+        ("march", "march", {}),
+        (
+            "lut, the service's before (64 MiB, 16-bit)",
+            "lut",
+            {"entry_bits": 16, "cache_dir": cache},
+        ),
+        (
+            f"auto ({args.budget_mb:g} MiB)",
+            "auto",
+            {"memory_budget_bytes": budget, "cache_dir": cache},
+        ),
+    ]
+
+
 def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
-    grid = load_map(builtin_map_path(name))
+    grid = load_bench_map(name)
+    free = int(grid.free_mask.sum())
+    label_map = f"{name} ({grid.width}×{grid.height}, {free} free)"
     rng = np.random.default_rng(0)
     poses = random_poses(grid, args.poses, rng)
     angles = np.arange(args.beams) * (2 * math.pi / args.beams)
@@ -71,24 +128,29 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     t_ref = median_time(lambda: _cast_reference(grid, ref_poses, angles, args.max_range), 1)
     ref_rate = ref_poses.shape[0] * args.beams / t_ref
     rows.append(
-        f"| {name} | reference (loop) | – | – | – | {ref_rate / 1e6:7.3f} | {1e3 * n_rays / ref_rate:8.1f} "
+        f"| {label_map} | reference (loop) | – | – | – | {ref_rate / 1e6:7.3f} | {1e3 * n_rays / ref_rate:8.1f} "
         "| 100.0 % | 100.0 % |   0.00 |"
     )
-    for method in ("exact", "march", "lut"):
-        kw = {"cache_dir": cache, "use_cache": False} if method == "lut" else {}
+    print(rows[-1], flush=True)
+    for label, method, kw in variants(args, cache):
         t0 = time.perf_counter()
-        caster = make_ray_caster(grid, args.max_range, method, **kw)
+        fresh = {**kw, "use_cache": False} if "cache_dir" in kw else kw
+        caster = make_ray_caster(grid, args.max_range, method, **fresh)
         build = time.perf_counter() - t0
         cached = "–"
-        if method == "lut":
-            make_ray_caster(grid, args.max_range, method, cache_dir=cache)  # writes the cache
+        if isinstance(caster, LutRayCaster):
+            make_ray_caster(grid, args.max_range, method, **kw)  # writes the cache
             t0 = time.perf_counter()
-            make_ray_caster(grid, args.max_range, method, cache_dir=cache)
+            make_ray_caster(grid, args.max_range, method, **kw)
             cached = f"{time.perf_counter() - t0:.3f}"
+            label += (
+                f": s={caster.subdivisions}, {caster.theta_bins} θ bins, {caster.entry_bits}-bit"
+            )
+        elif method == "auto":
+            label += f": {caster.method}"
         t = median_time(lambda c=caster: c.cast_poses(poses, angles), args.repeats)
-        label = method + (f" ({caster.theta_bins} θ bins)" if method == "lut" else "")  # type: ignore[attr-defined]
         rows.append(
-            f"| {name} | {label} | {build:.3f} | {cached} | {caster.nbytes / 2**20:.1f} | {n_rays / t / 1e6:7.3f} "
+            f"| {label_map} | {label} | {build:.3f} | {cached} | {caster.nbytes / 2**20:.1f} | {n_rays / t / 1e6:7.3f} "
             f"| {1e3 * t:8.2f} | {error_stats(grid, caster, args.max_range, np.random.default_rng(1))} |"
         )
         print(rows[-1], flush=True)
@@ -144,13 +206,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--maps", nargs="+", default=["turtlebot3_world", "office_rplidar"])
+    ap.add_argument("--maps", nargs="+", default=["turtlebot3_world", "office", "aces"])
+    ap.add_argument("--budget-mb", type=float, default=256.0, help="memory budget of 'auto'")
+    ap.add_argument("--skip-sensor-models", action="store_true")
     ap.add_argument("--poses", type=int, default=2000)
     ap.add_argument("--beams", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--max-range", type=float, default=3.5)
     args = ap.parse_args()
-    print(machine_line(numpy=True))
+    print(machine_line(numpy=True, load=True))
     print(f"command: {' '.join(shlex.quote(a) for a in [sys.executable, *sys.argv])}")
     print(
         f"rays: {args.poses} poses × {args.beams} beams, max range {args.max_range} m, median of {args.repeats}\n"
@@ -166,10 +230,14 @@ def main() -> None:
         for name in args.maps:
             rows += bench_map(name, args, Path(cache))
         sensor_header = "| sensor model | particles | beams | ms per weighting |\n|---|---|---|---|"
-        print("\n" + sensor_header)
-        sensor_rows = bench_sensor_models(args, Path(cache))
+        sensor_rows = []
+        if not args.skip_sensor_models:
+            print("\n" + sensor_header)
+            sensor_rows = bench_sensor_models(args, Path(cache))
+    print(f"\nload average at the end: {os.getloadavg()[0]:.2f} (the machine is shared)")
     print("\n" + header + "\n" + "|" + "---|" * 10 + "\n" + "\n".join(rows))
-    print("\n" + sensor_header + "\n" + "\n".join(sensor_rows))
+    if sensor_rows:
+        print("\n" + sensor_header + "\n" + "\n".join(sensor_rows))
 
 
 if __name__ == "__main__":

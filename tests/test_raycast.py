@@ -11,14 +11,21 @@ from scipy import ndimage
 
 from estimator.maps import OccupancyGrid, builtin_map_path, load_map
 from estimator.raycast import (
+    DEFAULT_MEMORY_BUDGET,
     LutRayCaster,
+    MarchRayCaster,
     RayCaster,
+    choose_ray_caster,
     default_cache_dir,
     distance_transform,
     entry_bits_for,
     make_ray_caster,
+    office_map,
     raycast_reference,
+    sample_rays,
 )
+from estimator.raycast.pick import PICK_CLASSES, pick_reference, pick_table
+from estimator.raycast.sweep import free_runs, range_steps, range_steps_reference, traversal_pattern
 
 METHODS = ["exact", "march", "lut"]
 
@@ -279,3 +286,139 @@ def test_distance_transform_edge_cases(tb3: OccupancyGrid) -> None:
     np.testing.assert_allclose(
         distance_transform(occ), ndimage.distance_transform_edt(~occ), atol=1e-12
     )
+
+
+# ------------------------------------------------------------------ sweep builder, pick, auto
+
+
+def test_sweep_matches_the_step_by_step_reference() -> None:
+    """range_steps (all cells at once, runs + gathers) equals walking each pattern per cell."""
+    rng = np.random.default_rng(11)
+    blocked = np.pad(rng.uniform(size=(30, 40)) < 0.15, 1, constant_values=True)
+    reach = 14
+    runs = np.pad(free_runs(blocked), ((0, 0), (reach, reach), (reach, reach)))
+    width = runs.shape[2]
+    rows, cols = np.nonzero(~blocked)
+    cells = (rows + reach) * width + (cols + reach)
+    for _ in range(40):
+        fx, fy = rng.uniform(0.01, 0.99, 2)
+        theta = float(rng.uniform(0, 2 * math.pi))
+        if rng.uniform() < 0.2:
+            theta = float(rng.integers(8)) * math.pi / 4  # axis and diagonal headings
+        pattern = traversal_pattern(fx, fy, theta, 12.0)
+        fast = range_steps(runs, cells, width, pattern, theta)
+        slow = [
+            range_steps_reference(blocked, r, c, pattern) for r, c in zip(rows, cols, strict=True)
+        ]
+        np.testing.assert_array_equal(fast, slow)
+
+
+def test_pick_table_matches_the_reference() -> None:
+    rng = np.random.default_rng(12)
+    for s, bins in ((1, 64), (2, 128)):
+        table = pick_table(s, bins)
+        q = PICK_CLASSES
+        for _ in range(500):
+            mask, cls, k = int(rng.integers(256)), int(rng.integers(q * q)), int(rng.integers(bins))
+            fx, fy = (cls % q + 0.5) / q, (cls // q + 0.5) / q
+            assert table[mask, cls, k] == pick_reference(s, bins, mask, fx, fy, k)
+
+
+@pytest.fixture(scope="module")
+def tb3_auto(tb3: OccupancyGrid, tmp_path_factory: pytest.TempPathFactory) -> LutRayCaster:
+    caster = make_ray_caster(tb3, 3.5, "auto", cache_dir=tmp_path_factory.mktemp("auto"))
+    assert isinstance(caster, LutRayCaster)
+    return caster
+
+
+@pytest.mark.timeout(300)
+def test_auto_on_the_tb3_map_is_within_one_cell_for_98_percent(
+    tb3: OccupancyGrid, tb3_auto: LutRayCaster
+) -> None:
+    """Measured here: 98.3 % within one cell of the reference (the "lut" default: 95.7 %)."""
+    assert (tb3_auto.subdivisions, tb3_auto.theta_bins, tb3_auto.pick) == (2, 1024, True)
+    x, y, th = sample_rays(tb3, 20000, seed=7)
+    err = np.abs(tb3_auto.cast(x, y, th) - raycast_reference(tb3, x, y, th, 3.5))
+    assert np.mean(err <= 0.05) >= 0.98
+    assert np.mean(err <= 0.10) >= 0.99
+    assert abs(tb3_auto.accuracy - np.mean(err <= 0.05)) < 0.01  # its own 4000-ray figure
+    poses = np.column_stack([x[:40], y[:40], th[:40]])
+    angles = np.linspace(-math.pi, math.pi, 33)
+    flat = tb3_auto.cast(
+        np.repeat(x[:40], 33), np.repeat(y[:40], 33), (th[:40, None] + angles).ravel()
+    )
+    np.testing.assert_allclose(tb3_auto.cast_poses(poses, angles).ravel(), flat, atol=1e-9)
+
+
+@pytest.mark.timeout(300)
+def test_pick_on_a_generated_800_by_800_office(tmp_path: Path) -> None:
+    """Whole cells (what a building floor gets), 128 θ bins to keep the build short here; the
+    pick lifts the share within one cell by a margin the benchmark shows at 512 bins too."""
+    grid = office_map(seed=1, size=800)
+    assert grid.free_mask.sum() > 250_000
+    x, y, th = sample_rays(grid, 6000, seed=8)
+    want = raycast_reference(grid, x, y, th, 3.5)
+    share = {}
+    for pick in (False, True):
+        caster = make_ray_caster(
+            grid,
+            3.5,
+            "lut",
+            subdivisions=1,
+            theta_bins=128,
+            pick=pick,
+            max_bytes=2**30,
+            use_cache=False,
+        )
+        share[pick] = np.mean(np.abs(caster.cast(x, y, th) - want) <= grid.resolution)
+    assert share[True] >= share[False] + 0.02, share
+    assert share[True] >= 0.90, share
+
+
+def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
+    big = office_map(seed=0, size=1000)
+    assert big.free_mask.sum() >= 300_000
+    assert choose_ray_caster(tb3, 3.5) == (
+        "lut",
+        {
+            "subdivisions": 2,
+            "theta_bins": 1024,
+            "entry_bits": 8,
+            "pick": True,
+            "max_bytes": DEFAULT_MEMORY_BUDGET,
+        },
+    )
+    method, kw = choose_ray_caster(big, 3.5)
+    assert (method, kw["subdivisions"], kw["theta_bins"]) == ("lut", 1, 512)
+    # the same map in 64 MiB: 128 bins would take 68 MB with the pick's tables, so 64
+    assert choose_ray_caster(big, 3.5, 64 * 2**20)[1]["theta_bins"] == 64
+    small = choose_ray_caster(tb3, 3.5, 8 * 2**20)[1]
+    assert (small["subdivisions"], small["theta_bins"]) == (1, 256)
+    assert choose_ray_caster(tb3, 3.5, 2**20) == ("march", {})
+    caster = make_ray_caster(tb3, 3.5, "auto", memory_budget_bytes=2**20)
+    assert isinstance(caster, MarchRayCaster)
+    assert caster.describe()["method"] == "march" and caster.accuracy == 1.0
+    # a long-range lidar needs 16-bit entries (8 bits would round by more than half a cell)
+    assert choose_ray_caster(tb3, 30.0)[1]["entry_bits"] == 16
+
+
+def test_auto_table_cache_round_trip(room: OccupancyGrid, tmp_path: Path) -> None:
+    first = make_ray_caster(room, 1.0, "auto", cache_dir=tmp_path)
+    assert isinstance(first, LutRayCaster) and not first.from_cache
+    assert first.cache_path is not None and first.cache_path.suffix == ".npz"
+    second = make_ray_caster(room, 1.0, "auto", cache_dir=tmp_path)
+    assert isinstance(second, LutRayCaster) and second.from_cache
+    np.testing.assert_array_equal(second._table, first._table)
+    assert second.accuracy == first.accuracy
+    info = second.describe()
+    assert set(info) == {
+        "method",
+        "parameters",
+        "memory_bytes",
+        "build_time_s",
+        "from_cache",
+        "accuracy_within_one_cell",
+    }
+    assert info["method"] == "lut" and info["from_cache"] is True
+    assert info["parameters"]["pick"] is True and info["memory_bytes"] == second.nbytes
+    assert "within one cell" in second.summary()

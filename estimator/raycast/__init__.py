@@ -63,8 +63,10 @@ __all__ = [
 DEFAULT_MEMORY_BUDGET = 256 * 2**20  # bytes: what "auto" may spend on a table
 # (sub-cells per side, θ bins) that "auto" tries, most accurate first
 AUTO_LAYOUTS = ((2, 1024), (2, 512), (1, 512), (1, 256), (1, 128), (1, 64))
-# Rays cast to build a table (free cells × sub-cells² × bins): about 10 s at ~20 M/s here.
-MAX_BUILD_RAYS = 200_000_000
+# Rays cast to build a table (free cells × sub-cells² × bins): the ACES building at 512 bins
+# casts 153 M (docs/estimator-maps-sensors.md has its build times); 250 M admits a floor of
+# ~480 000 free cells at 512 bins, beyond which the bins halve.
+MAX_BUILD_RAYS = 250_000_000
 
 
 def choose_ray_caster(
@@ -77,19 +79,23 @@ def choose_ray_caster(
     """The "auto" rule: (method, keywords) for make_ray_caster.
 
     The first layout of AUTO_LAYOUTS — (s, B): s × s sub-cells per free cell, B θ bins — whose
-    table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for plus the sub-cell
-    index) and whose build casts at most MAX_BUILD_RAYS rays (free cells · s² · B) gives a
-    "lut" with those settings; when none fits, "march" (exact, no table, ~100× slower).
+    table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for, the sub-cell index
+    and the pick's tables) and whose build casts at most MAX_BUILD_RAYS rays (free cells · s² ·
+    B) gives a "lut" with those settings and ``pick=True`` (pick.py: read the sample closest
+    across the ray among the cell's and its neighbours'); when none fits, "march" (exact, no
+    table, ~100× slower). TurtleBot3 World (7 939 free cells) gets (2, 1024); a building
+    floor of 300 000-500 000 free cells at 5 cm gets (1, 512) or (1, 256) in 256 MiB.
     """
     free = int((~blocked_mask(grid, unknown_is_obstacle)[1:-1, 1:-1]).sum())
     bits = entry_bits_for(grid, max_range)
     for s, bins in AUTO_LAYOUTS:
-        size = lut_bytes(free, grid.data.shape, s, bins, bits)
+        size = lut_bytes(free, grid.data.shape, s, bins, bits, pick=True)
         if size <= memory_budget_bytes and free * s * s * bins <= MAX_BUILD_RAYS:
             return "lut", {
                 "subdivisions": s,
                 "theta_bins": bins,
                 "entry_bits": bits,
+                "pick": True,
                 "max_bytes": memory_budget_bytes,
             }
     return "march", {}
@@ -107,7 +113,7 @@ def make_ray_caster(
     "march" (exact, distance transform) or "exact" (the vectorised traversal).
 
     kw: unknown_is_obstacle (all methods); theta_bins, subdivisions, max_bytes, entry_bits,
-    cache_dir, use_cache ("lut"; "auto" passes cache_dir and use_cache on to its table).
+    pick, cache_dir, use_cache ("lut"; "auto" passes cache_dir and use_cache on to its table).
     memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB).
     """
     if method == "auto":

@@ -16,6 +16,7 @@ import numpy as np
 
 from estimator.maps import OccupancyGrid
 from estimator.raycast.base import RayCaster, sample_rays
+from estimator.raycast.pick import NEIGHBOURS, PICK_CLASSES, candidate_offsets, pick_table
 from estimator.raycast.sweep import free_runs, range_steps, traversal_pattern
 from estimator.raycast.traversal import ExactRayCaster
 
@@ -46,12 +47,21 @@ def entry_bits_for(grid: OccupancyGrid, max_range: float) -> int:
 
 
 def lut_bytes(
-    free_cells: int, grid_shape: tuple[int, int], subdivisions: int, bins: int, entry_bits: int
+    free_cells: int,
+    grid_shape: tuple[int, int],
+    subdivisions: int,
+    bins: int,
+    entry_bits: int,
+    pick: bool = False,
 ) -> int:
-    """Memory of a table: (free cells · s² + 1) × bins entries plus its int32 sub-cell index."""
+    """Memory of a table: (free cells · s² + 1) × bins entries plus its int32 sub-cell index;
+    with ``pick``, the pick table (pick.py), the cells' row index and the slide table too."""
     hp, wp = grid_shape[0] + 2, grid_shape[1] + 2
     s = subdivisions
-    return (free_cells * s * s + 1) * bins * (entry_bits // 8) + hp * wp * s * s * 4
+    size = (free_cells * s * s + 1) * bins * (entry_bits // 8) + hp * wp * s * s * 4
+    if pick:
+        size += 256 * PICK_CLASSES**2 * bins + hp * wp * 8 + bins * len(NEIGHBOURS) * s * s * 8
+    return size
 
 
 class LutRayCaster(RayCaster):
@@ -85,6 +95,7 @@ class LutRayCaster(RayCaster):
         subdivisions: int | None = None,
         max_bytes: int = 64 * 2**20,
         entry_bits: int | None = None,
+        pick: bool = False,
         cache_dir: Path | str | None = None,
         use_cache: bool = True,
     ):
@@ -96,7 +107,7 @@ class LutRayCaster(RayCaster):
             raise ValueError(f"entry_bits must be 8 or 16, got {entry_bits}")
         rows, cols = np.nonzero(~self._blocked[1:-1, 1:-1])
         k = rows.size
-        size = lambda sub, bins: lut_bytes(k, grid.data.shape, sub, bins, bits)  # noqa: E731
+        size = lambda sub, bins: lut_bytes(k, grid.data.shape, sub, bins, bits, pick)  # noqa: E731
         if subdivisions is None:
             subdivisions = 2 if size(2, theta_bins) <= max_bytes else 1
         if subdivisions < 1:
@@ -107,6 +118,7 @@ class LutRayCaster(RayCaster):
         self.theta_bins = theta_bins
         self.subdivisions = s
         self.entry_bits = bits
+        self.pick = pick
         self._dtype = np.uint8 if bits == 8 else np.uint16
         self._rows, self._cols = rows, cols
         # Sub-cells of the free cells in row-major order of (cell, sub-row, sub-column).
@@ -123,6 +135,8 @@ class LutRayCaster(RayCaster):
         # Table ranges run two cells past max_range so the along-ray correction sees the far end.
         self._table_max = self.max_range + 2.0 * grid.resolution
         self._quantum = self._table_max / float(np.iinfo(self._dtype).max)
+        if pick:
+            self._setup_pick(rows, cols)
         t0 = time.perf_counter()
         self.cache_path: Path | None = None
         self.from_cache = False
@@ -130,6 +144,8 @@ class LutRayCaster(RayCaster):
         self.build_time_s = time.perf_counter() - t0
         self._flat = self._table.ravel()
         self.nbytes = int(self._table.nbytes + index.nbytes)
+        if pick:
+            self.nbytes += self._pick_nbytes
 
     def parameters(self) -> dict[str, Any]:
         return {
@@ -137,13 +153,14 @@ class LutRayCaster(RayCaster):
             "subdivisions": self.subdivisions,
             "theta_bins": self.theta_bins,
             "entry_bits": self.entry_bits,
+            "pick": self.pick,
         }
 
     def _cache_file(self, cache_dir: Path | str | None) -> Path:
         d = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         name = (
             f"lut-v{_LUT_VERSION}-{self.grid.digest[:20]}-b{self.theta_bins}-s{self.subdivisions}"
-            f"-e{self.entry_bits}-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npz"
+            f"-e{self.entry_bits}-p{PICK_CLASSES if self.pick else 0}-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npz"
         )
         return d / name
 
@@ -173,6 +190,10 @@ class LutRayCaster(RayCaster):
         max_t = self._table_max / res
         reach = math.ceil(max_t) + 2  # pad so every step of a pattern stays on the array
         runs = np.pad(free_runs(self._blocked), ((0, 0), (reach, reach), (reach, reach)))
+        if 2 * max_t + 4 < 255:
+            # a pattern has < 2·max_t steps: uint8 run lengths cannot overflow in range_steps,
+            # and gather half the bytes (the build is bound by those gathers)
+            runs = np.minimum(runs, 255).astype(np.uint8)
         width = runs.shape[2]
         cells = (self._rows + 1 + reach) * width + (self._cols + 1 + reach)
         n_sub = s * s
@@ -233,6 +254,8 @@ class LutRayCaster(RayCaster):
         return row, ou, ov
 
     def _cast_grid(self, u: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        if self.pick:
+            return self._pick_block(u, v, phi, np.zeros(1))[:, 0]
         row, ou, ov = self._cell(u, v)
         b = self.theta_bins
         k = np.rint(phi * (b / (2.0 * math.pi))).astype(np.int64) & (b - 1)
@@ -256,6 +279,8 @@ class LutRayCaster(RayCaster):
 
     def _cast_poses_block(self, poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
         u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
+        if self.pick:
+            return self._pick_block(u + 1.0, v + 1.0, poses[:, 2] - self.grid.origin[2], angles)
         row, ou, ov = self._cell(u + 1.0, v + 1.0)
         two_pi = 2.0 * math.pi
         phi = np.mod(poses[:, 2] - self.grid.origin[2], two_pi)
@@ -276,3 +301,68 @@ class LutRayCaster(RayCaster):
         along = np.column_stack([ou * c + ov * s, ov * c - ou * s])
         z -= along @ np.vstack([np.cos(angles), np.sin(angles)])
         return np.clip(z, 0.0, self.max_range, out=z)
+
+    # -- the pick (pick.py): read the candidate sample closest across the ray ------------------
+
+    def _setup_pick(self, rows: np.ndarray, cols: np.ndarray) -> None:
+        s, b, res = self.subdivisions, self.theta_bins, self.grid.resolution
+        hp, wp = self._blocked.shape
+        cell_row = np.full((hp, wp), -1, dtype=np.int64)
+        cell_row[rows + 1, cols + 1] = np.arange(rows.size) * (s * s)
+        self._cell_row = cell_row.ravel()
+        self._nb_offsets = np.array([dj * wp + di for di, dj in NEIGHBOURS], dtype=np.int64)
+        self._pick = pick_table(s, b).ravel()
+        # slide of each candidate's sample along the bin heading, metres from the cell corner
+        theta = np.arange(b) * (2.0 * math.pi / b)
+        cand = candidate_offsets(s)
+        self._slide = (
+            np.outer(np.cos(theta), cand[:, 0]) + np.outer(np.sin(theta), cand[:, 1])
+        ) * res
+        self._slide_flat = self._slide.ravel()
+        self._pick_nbytes = int(self._pick.nbytes + self._cell_row.nbytes + self._slide.nbytes)
+
+    def _pick_block(
+        self, u: np.ndarray, v: np.ndarray, phi: np.ndarray, angles: np.ndarray
+    ) -> np.ndarray:
+        """z* (M, B) for padded-grid points u, v (M,) at headings phi (M,) + angles (B,)."""
+        s2 = self.subdivisions**2
+        n_cand = len(NEIGHBOURS) * s2
+        b, res, q = self.theta_bins, self.grid.resolution, PICK_CLASSES
+        hp, wp = self._blocked.shape
+        u = np.nan_to_num(u, nan=-1.0, posinf=-1.0, neginf=-1.0)
+        v = np.nan_to_num(v, nan=-1.0, posinf=-1.0, neginf=-1.0)
+        fi, fj = np.floor(u), np.floor(v)
+        # a live start is a free cell, so never on the blocked rim: its neighbours are on the grid
+        inside = (fi >= 1) & (fi < wp - 1) & (fj >= 1) & (fj < hp - 1)
+        cell = np.where(inside, fj * wp + fi, wp + 1).astype(np.int64)
+        nb = self._cell_row.take(cell[:, None] + self._nb_offsets[None, :])  # (M, 9)
+        live = inside & (nb[:, 0] >= 0)
+        mask = (nb[:, 1:] >= 0) @ (1 << np.arange(8))
+        fu, fv = u - fi, v - fj
+        cls = np.minimum((fv * q).astype(np.int64), q - 1) * q + np.minimum(
+            (fu * q).astype(np.int64), q - 1
+        )
+        two_pi = 2.0 * math.pi
+        phi = np.mod(phi, two_pi)
+        scale = b / two_pi
+        turns = np.ceil(max(0.0, -float(angles.min(initial=0.0))) / two_pi) + 1.0
+        k = ((phi * scale)[:, None] + (angles * scale + (turns * b + 0.5))[None, :]).astype(
+            np.int64
+        )
+        k &= b - 1
+        code = self._pick.take(k + ((mask * (q * q) + cls) * b)[:, None])
+        # table row × b of every candidate per pose; a dead pose reads the all-zero last row
+        rows = (np.repeat(nb, s2, axis=1) + np.tile(np.arange(s2), len(NEIGHBOURS))) * b
+        rows[~live] = (self._table.shape[0] - 1) * b
+        at = rows.ravel().take(code + (np.arange(u.size) * n_cand)[:, None])
+        z = np.multiply(self._flat.take(at + k), self._quantum)
+        z += self._slide_flat.take(k * n_cand + code)
+        c, sn = np.cos(phi), np.sin(phi)
+        # (p − corner)·d with d = (cos(φ+α), sin(φ+α)): a rank-2 product, as in _cast_poses_block
+        fu_m, fv_m = fu * res, fv * res
+        z -= np.column_stack([fu_m * c + fv_m * sn, fv_m * c - fu_m * sn]) @ np.vstack(
+            [np.cos(angles), np.sin(angles)]
+        )
+        np.clip(z, 0.0, self.max_range, out=z)
+        z[~live] = 0.0
+        return z

@@ -21,7 +21,7 @@ def office_map(
     """A size × size office floor: a grid of rooms split by corridors, doors, furniture, unknown rooms.
 
     The building is an L: the square but for a 1 m unknown margin and one unknown corner; rooms are about room_m wide and
-    split at random; about one room in three is unknown (closed, never mapped); every other room
+    split at random; about one room in two is unknown (closed, never mapped); every other room
     has one or two doors, desks and pillars. Free cells are about half of the map.
     """
     if size < 40:
@@ -84,7 +84,7 @@ def _block(
     door = int(round(0.9 / cell))
     for rx0, ry0, rx1, ry1 in rooms:
         _box(data, rx0, ry0, rx1, ry1, wall)
-        if rng.uniform() < 0.33:
+        if rng.uniform() < 0.5:
             data[ry0 + wall : ry1 - wall, rx0 + wall : rx1 - wall] = -1  # never mapped
             continue
         for _ in range(int(rng.integers(1, 3))):

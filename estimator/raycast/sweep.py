@@ -90,7 +90,8 @@ def range_steps(
 ) -> np.ndarray:
     """First blocked step n* (1-based; N + 1 when none) of one pattern from every given cell.
 
-    runs: free_runs of the blocked mask, padded by at least the pattern's reach on every side;
+    runs: free_runs of the blocked mask (uint16, or uint8 when the pattern has < 250 steps),
+    padded by at least the pattern's reach on every side;
     cells: (K,) int64 flat indices into runs[d] (row-major, row length width);
     pattern: (a, b, t) from traversal_pattern. Returns (K,) uint16.
     """
