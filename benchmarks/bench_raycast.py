@@ -39,6 +39,7 @@ from estimator.maps import OccupancyGrid, builtin_map_path, load_map  # noqa: E4
 from estimator.raycast import (  # noqa: E402
     LutRayCaster,
     RayCaster,
+    choose_ray_caster,
     default_cache_dir,
     make_ray_caster,
     office_map,
@@ -117,6 +118,12 @@ def variants(args: argparse.Namespace, cache: Path) -> list[tuple[str, str, dict
 
 def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     grid = load_bench_map(name)
+    chosen, layout = choose_ray_caster(grid, args.max_range, int(args.budget_mb * 2**20))
+    extra = []
+    if chosen == "lut":  # the pick's share: auto's layout read at the containing sub-cell
+        extra = [
+            ("auto's layout without the pick", "lut", {**layout, "pick": False, "cache_dir": cache})
+        ]
     free = int(grid.free_mask.sum())
     label_map = f"{name} ({grid.width}×{grid.height}, {free} free)"
     rng = np.random.default_rng(0)
@@ -132,20 +139,20 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
         "| 100.0 % | 100.0 % |   0.00 |"
     )
     print(rows[-1], flush=True)
-    for label, method, kw in variants(args, cache):
+    for label, method, kw in variants(args, cache) + extra:
         t0 = time.perf_counter()
-        fresh = {**kw, "use_cache": False} if "cache_dir" in kw else kw
-        caster = make_ray_caster(grid, args.max_range, method, **fresh)
+        # the cache folder is new for this run: a table's first construction builds it
+        caster = make_ray_caster(grid, args.max_range, method, **kw)
         build = time.perf_counter() - t0
         cached = "–"
         if isinstance(caster, LutRayCaster):
-            make_ray_caster(grid, args.max_range, method, **kw)  # writes the cache
             t0 = time.perf_counter()
-            make_ray_caster(grid, args.max_range, method, **kw)
-            cached = f"{time.perf_counter() - t0:.3f}"
+            again = make_ray_caster(grid, args.max_range, method, **kw)
+            cached = f"{time.perf_counter() - t0:.3f}" if again.from_cache else "not cached"
             label += (
                 f": s={caster.subdivisions}, {caster.theta_bins} θ bins, {caster.entry_bits}-bit"
             )
+            label += ", pick" if caster.pick else ""
         elif method == "auto":
             label += f": {caster.method}"
         t = median_time(lambda c=caster: c.cast_poses(poses, angles), args.repeats)
@@ -220,7 +227,7 @@ def main() -> None:
         f"rays: {args.poses} poses × {args.beams} beams, max range {args.max_range} m, median of {args.repeats}\n"
     )
     header = (
-        "| map | method | build s (fresh) | build s (cached) | memory MB | Mrays/s | ms per "
+        "| map | method | build s (fresh) | build s (cached) | memory MiB | Mrays/s | ms per "
         f"{args.poses}×{args.beams} | within 1 cell | within 2 cells | median error mm |"
     )
     print(header)
