@@ -11,7 +11,7 @@ One policy each, shared by the wheel sources (drivers/wheels/), the lidars
   our own process did not run (a machine loaded beyond its cores) is not the device's silence.
 - :func:`percentiles` — ``{"p50", "p95", "p99", "max"}`` of a series (None when empty).
 
-The silence thresholds (see docs/health.md):
+The silence thresholds (see docs/wheel_sources.md, "Thresholds, and why"):
 
 - ``STALL_AFTER_S = 0.5`` s: a device that sent nothing for half a second is *stalled*
   (``status()["stalled"]``, rate 0). Half a second is the ``cmd_vel`` deadman
