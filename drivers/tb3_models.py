@@ -23,6 +23,16 @@ class TB3Model:
     lidar_offset_x_m: float  # base_footprint -> base_scan (docs/estimator-models.md §2.5)
 
     @property
+    def laser_pose(self) -> tuple[float, float, float]:
+        """Where the lidar sits: base_footprint → base_scan as (x m, y m, yaw rad).
+
+        The robot model's description (turtlebot3_description's URDF: the scan joint sits on
+        the robot's centre line, facing forward), not anything a wheel source measures; every
+        user of the laser's mounting (the estimator, recordings, the emulated lidar) takes it
+        from here."""
+        return (self.lidar_offset_x_m, 0.0, 0.0)
+
+    @property
     def firmware_max_linear_m_s(self) -> float:
         # OpenCR firmware: max_lin = 0.033 * 2π * rpm / 60
         return self.wheel_radius_m * 2 * math.pi * self.firmware_max_rpm / 60

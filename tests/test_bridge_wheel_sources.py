@@ -332,8 +332,12 @@ def test_wheel_source_under_cpu_load_takes_every_command_and_never_flaps(
             def inbound() -> dict[str, Any]:
                 return client.last("status")["zenoh"]["inbound"]["cmd_vel"]
 
+            def counted() -> int:  # superseded: a newer command replaced it before the loop ran
+                c = inbound()
+                return c["accepted"] + c["superseded"] + sum(c["rejected"].values())
+
             wait_for_sync(
-                lambda: inbound()["accepted"] + sum(inbound()["rejected"].values()) >= sent,
+                lambda: counted() >= sent,
                 10,
                 "the counts",
             )
@@ -350,11 +354,11 @@ def test_wheel_source_under_cpu_load_takes_every_command_and_never_flaps(
     rate = poses / (t1 - t0)
     changed = {k: after[k] - before[k] for k in TRANSITIONS if after.get(k) != before.get(k)}
     print(
-        f"{source} under load: {sent} cmd_vel sent, accepted {counts['accepted']}, rejected "
-        f"{counts['rejected']}; {poses} poses in {t1 - t0:.1f} s = {rate:.2f} Hz; "
+        f"{source} under load: {sent} cmd_vel sent, accepted {counts['accepted']}, superseded "
+        f"{counts['superseded']}, rejected {counts['rejected']}; {poses} poses in {t1 - t0:.1f} s = {rate:.2f} Hz; "
         f"{len(window)} status docs, not ready/stalled in {len(flaps)}; counter changes {changed}"
     )
-    assert counts["accepted"] == sent and not counts["rejected"], counts
+    assert counts["accepted"] + counts["superseded"] == sent and not counts["rejected"], counts
     assert not flaps and not changed, (flaps, changed)
     assert rate >= MIN_POSE_RATE_HZ, rate
 

@@ -137,7 +137,7 @@ def service_line(status: dict[str, Any]) -> str:
     """``wheels ok 20.0 Hz | lidar ok 5.0 Hz | pose (+0.51, -1.34, +90°) 5.0 Hz mcl | 9 ms``."""
     parts = []
     for name, st in status["devices"].items():
-        state = "ok" if st.get("connected") else "DOWN"
+        state = ("STALLED" if st.get("stalled") else "ok") if st.get("connected") else "DOWN"
         parts.append(f"{name} {state} {st.get('rate_hz') or 0:4.1f} Hz")
     pose = status["pose"]
     last = pose["last"]

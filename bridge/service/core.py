@@ -271,7 +271,7 @@ class BridgeService:
         def build() -> Localizer:
             loc = Localizer(
                 self.grid,
-                laser_pose=(model.lidar_offset_x_m, 0.0, 0.0),
+                laser_pose=model.laser_pose,  # the model's description (drivers/tb3_models.py)
                 range_min=range_min,
                 range_max=range_max,
                 config=MCLConfig(**mcl_kw),
