@@ -290,23 +290,22 @@ class OpenCRSim:
         self._refresh(now)
 
     def _refresh(self, now: float) -> None:
-        positions = self._motor_read(132, 4, now)
-        velocities = self._motor_read(128, 4, now)
-        currents = self._motor_read(126, 2, now)
+        # present current (126, 2 bytes), velocity (128, 4) and position (132, 4) in one Sync
+        # Read of 126..135: the same values as three reads at this instant, half the cost
+        present = self._motor_read(126, 10, now)
         torque = self._motor_read(64, 1, now)
         for side, id in (("left", LEFT_ID), ("right", RIGHT_ID)):
-            if id in positions:
+            if id in present:
+                data = present[id]
                 self.set(
-                    f"present_position_{side}", int.from_bytes(positions[id], "little", signed=True)
+                    f"present_position_{side}", int.from_bytes(data[6:10], "little", signed=True)
                 )
-            if id in velocities:
                 self.set(
-                    f"present_velocity_{side}",
-                    int.from_bytes(velocities[id], "little", signed=True),
+                    f"present_velocity_{side}", int.from_bytes(data[2:6], "little", signed=True)
                 )
-            if id in currents:  # the motor's int16, sign-extended (§3)
+                # the motor's int16, sign-extended (§3)
                 self.set(
-                    f"present_current_{side}", int.from_bytes(currents[id], "little", signed=True)
+                    f"present_current_{side}", int.from_bytes(data[0:2], "little", signed=True)
                 )
         self.set("motor_torque_enable", all(torque.get(id) == b"\x01" for id in _WHEELS))
         self.set("millis", int((now - self.boot_time) * 1000) & 0xFFFFFFFF)

@@ -7,6 +7,10 @@ true motion with scale and heading errors. The filter sees only odometry and sca
 localises on the ROS map of the same world (data/maps/turtlebot3_world). Simulated time runs as
 fast as the CPU allows.
 
+Every run goes through the production cycle: the bridge's Localizer (the object the service and
+``tb3-bridge replay`` feed) with its beam model and the ray caster ``make_ray_caster(...,
+"auto")`` chooses, and so ``MonteCarloLocalization.cycle`` with the run's MCLConfig.
+
 Known floor: that map is offset from the Gazebo geometry by about 3 cm in x (occupied cells fit
 the world best shifted by −3 cm), so even a perfect filter shows ~3 cm of position error.
 """
@@ -14,16 +18,16 @@ the world best shifted by −3 cm), so even a perfect filter shows ~3 cm of posi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 
+from bridge.service.localizer import Localizer, PoseResult
 from drivers.tb3_models import MODELS
 from estimator.maps import builtin_map_path, load_map
-from estimator.mcl import MCLConfig, MonteCarloLocalization, PoseEstimate
-from estimator.raycast import make_ray_caster
-from estimator.sensors import BeamModel, BeamModelParams
+from estimator.mcl import MCLConfig, PoseEstimate
+from estimator.raycast import RayCaster, make_ray_caster
 from firmware_sim.patrol import default_patrol
 from firmware_sim.robot import SimRobot, WheelNoise
 from firmware_sim.world import load_world
@@ -120,11 +124,12 @@ class PatrolSim:
         )
         return r.astype(np.float32)
 
-    def step(self, mcl: MonteCarloLocalization) -> PoseEstimate:
+    def step(self, loc: Localizer) -> PoseResult:
         self.drive(SCAN_DT)
-        return mcl.step(self.odom, self.scan(), BEAM_ANGLES)
+        x, y, yaw = (float(v) for v in self.odom)
+        return loc.scan_update(self.t, (x, y, yaw), self.scan(), BEAM_ANGLES)
 
-    def error(self, est: PoseEstimate) -> tuple[float, float]:
+    def error(self, est: PoseEstimate | PoseResult) -> tuple[float, float]:
         x, y, th = self.robot.pose
         return math.hypot(est.x - x, est.y - y), abs(_wrap(est.yaw - th))
 
@@ -132,23 +137,26 @@ class PatrolSim:
 @dataclass
 class Setup:
     grid: object
-    beam: BeamModel
+    caster: RayCaster
     world: object
+
+    def localizer(self, config: MCLConfig) -> Localizer:
+        """The service's Localizer for a burger's LDS-01 (60 beams, as the service uses)."""
+        return Localizer(
+            self.grid,  # type: ignore[arg-type]
+            laser_pose=LASER_POSE,
+            range_min=RANGE_MIN,
+            range_max=MAX_RANGE,
+            config=config,
+            caster=self.caster,
+        )
 
 
 @pytest.fixture(scope="module")
 def setup() -> Setup:
     grid = load_map(builtin_map_path())
-    params = BeamModelParams(max_range=MAX_RANGE)
-    beam = BeamModel(
-        grid,
-        params,
-        make_ray_caster(grid, MAX_RANGE, "lut"),
-        LASER_POSE,
-        max_beams=60,
-        range_min=RANGE_MIN,
-    )
-    return Setup(grid, beam, load_world("turtlebot3_world"))
+    caster = make_ray_caster(grid, MAX_RANGE, "auto")  # the service's and replay's choice
+    return Setup(grid, caster, load_world("turtlebot3_world"))
 
 
 def _converged_at(errors: list[float], threshold: float, hold_steps: int) -> int | None:
@@ -166,7 +174,7 @@ def test_tracking_three_minute_patrol_beam_model_2000_particles_60_beams(setup: 
     sim = PatrolSim(setup.world, seed=11)
     rng = np.random.default_rng(12)
     cfg = MCLConfig(particles=2000, alphas=(0.05,) * 4, seed=13)
-    mcl = MonteCarloLocalization(setup.grid, setup.beam, cfg)  # type: ignore[arg-type]
+    loc = setup.localizer(cfg)
     # start from the true pose ± 0.3 m / 15°, with a covariance that admits that error
     bearing = rng.uniform(-math.pi, math.pi)
     start = sim.pose + [
@@ -174,10 +182,10 @@ def test_tracking_three_minute_patrol_beam_model_2000_particles_60_beams(setup: 
         0.3 * math.sin(bearing),
         math.radians(15) * rng.choice([-1, 1]),
     ]
-    mcl.initialize_gaussian(start, np.diag([0.3**2, 0.3**2, math.radians(15) ** 2]))
+    loc.initialize_pose(start, np.diag([0.3**2, 0.3**2, math.radians(15) ** 2]))
     pos, yaw = [], []
     for _ in range(round(180 / SCAN_DT)):  # 3 minutes of patrol, 900 scans
-        e_pos, e_yaw = sim.error(sim.step(mcl))
+        e_pos, e_yaw = sim.error(sim.step(loc))
         pos.append(e_pos)
         yaw.append(e_yaw)
     assert sim.patrol.progress_m > 25.0  # it really drove the loop
@@ -200,12 +208,12 @@ def test_global_localisation_converges_in_18_of_20_seeded_runs_within_30_s(setup
     for seed in range(20):
         sim = PatrolSim(setup.world, seed=100 + seed)
         sim.drive(float(np.random.default_rng(seed).uniform(0, 150)))  # start anywhere on the loop
-        mcl = MonteCarloLocalization(setup.grid, setup.beam, GLOBAL, np.random.default_rng(seed))  # type: ignore[arg-type]
-        mcl.initialize_global()
+        loc = setup.localizer(replace(GLOBAL, seed=seed))
+        loc.initialize_global()
         errors: list[float] = []
         k_c = None
         while len(errors) < round(30.0 / SCAN_DT) + hold and k_c is None:
-            errors.append(sim.error(sim.step(mcl))[0])
+            errors.append(sim.error(sim.step(loc))[0])
             k_c = _converged_at(errors, 0.10, hold)
         converged.append(k_c is not None and k_c * SCAN_DT <= 30.0)
         print(f"global seed {seed}: converged at {None if k_c is None else k_c * SCAN_DT} s")
@@ -218,11 +226,11 @@ def test_kidnapped_robot_is_recovered_within_15_s(setup: Setup) -> None:
     for seed in range(3):
         sim = PatrolSim(setup.world, seed=200 + seed)
         sim.drive(float(np.random.default_rng(seed).uniform(0, 150)))
-        mcl = MonteCarloLocalization(setup.grid, setup.beam, GLOBAL, np.random.default_rng(seed))  # type: ignore[arg-type]
-        mcl.initialize_gaussian(sim.pose, np.diag([0.05**2, 0.05**2, 0.05**2]))
+        loc = setup.localizer(replace(GLOBAL, seed=seed))
+        loc.initialize_pose(sim.pose, np.diag([0.05**2, 0.05**2, 0.05**2]))
         for _ in range(round(10.0 / SCAN_DT)):
-            sim.step(mcl)
-        assert sim.error(mcl.estimate())[0] < 0.1
+            last = sim.step(loc)
+        assert sim.error(last)[0] < 0.1
         # carry it 2 m away, onto the patrol loop, keeping its heading
         x, y, th = sim.robot.pose
         loop = sim.patrol.waypoints
@@ -233,7 +241,7 @@ def test_kidnapped_robot_is_recovered_within_15_s(setup: Setup) -> None:
         errors: list[float] = []
         k_c = None
         while len(errors) < round(15.0 / SCAN_DT) + hold and k_c is None:
-            errors.append(sim.error(sim.step(mcl))[0])
+            errors.append(sim.error(sim.step(loc))[0])
             k_c = _converged_at(errors, 0.10, hold)
         print(f"kidnap seed {seed}: recovered after {None if k_c is None else k_c * SCAN_DT} s")
         assert errors[0] > 1.0  # the estimate really was lost

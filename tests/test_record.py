@@ -67,6 +67,7 @@ def test_recorder_writes_an_mcap_that_replay_and_rosbags_read(tmp_path: Path) ->
         "pose": 1,
         "scan_odom": 0,
         "odom_update": 0,
+        "scan_deskew": 0,
     }
     assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))
 
@@ -91,6 +92,22 @@ def test_recorder_writes_an_mcap_that_replay_and_rosbags_read(tmp_path: Path) ->
     assert t == 1_700_000_001_250_000_000  # the stamp, to the nanosecond
     assert msg.pose.pose.position.x == 1.0 and msg.header.frame_id == "map"
     assert msg.pose.covariance[35] == pytest.approx(0.003)
+
+
+def test_scan_deskew_records_read_back_exactly(tmp_path: Path) -> None:
+    """What the service deskewed a scan with (twist, first beam) survives the bag bit for bit,
+    so replay rebuilds the same beam poses."""
+    bag = tmp_path / "deskew"
+    rows = [(T0 + 0.1000000001, 0.123456789, -2.8000000001, 359), (T0 + 0.3, 0.0, 1e-17, None)]
+    with Recorder(bag) as rec:
+        for k in range(3):
+            rec.write_odometry(OdometrySample(T0 + 0.2 * k, 0.0, 0.0, 0.0, 0.0, 0.0))
+        rec.write_scan(_scan(0))
+        for stamp, v, w, first in rows:
+            rec.write_scan_deskew(stamp, v, w, first)
+    log = read_log(bag)
+    assert log.scan_deskew is not None
+    assert log.scan_deskew.tolist() == [[t, v, w, -1 if f is None else f] for t, v, w, f in rows]
 
 
 def test_recorder_refuses_an_existing_path_and_ignores_late_samples(tmp_path: Path) -> None:
@@ -258,9 +275,9 @@ def _recorded_poses(bag: Path, with_stamps: bool = False) -> np.ndarray:
 @pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_sim_record_then_replay_reproduces_the_online_poses(tmp_path: Path) -> None:
-    """`tb3-bridge sim --record`, then `replay` on the recording: with the sim's
-    seed the very same poses (the odometry the service used per scan is in the bag); with
-    another seed, the same trajectory within the filter's own spread."""
+    """`tb3-bridge sim --record`, then `replay` on the recording: with the sim's seed the very
+    same poses (the odometry pose and the deskewing the service used per scan are in the
+    bag); with another seed, the same trajectory within the filter's own spread."""
     from bridge.offline.replay import ReplayOptions, replay_log
     from estimator.maps import builtin_map_path, load_map
     from tests.bridge_helpers import free_port
@@ -279,12 +296,13 @@ def test_sim_record_then_replay_reproduces_the_online_poses(tmp_path: Path) -> N
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/imu"] >= 150 and counts["/odom"] >= 150  # the OpenCR's 20 Hz cycle
-    assert counts["/scan"] == counts["/scan_odom"]
+    assert counts["/scan"] == counts["/scan_odom"] == counts["/scan_deskew"]  # deskew is on
     log = read_log(bag)
     assert log.scan_odom_stamps is not None and log.laser_pose == pytest.approx((-0.032, 0, 0))
     grid = load_map(builtin_map_path())
     same = replay_log(log, grid, ReplayOptions(initial_pose=(-2.0, -0.5, 0.0), seed=0))
     assert same.odometry == "scan_odom" and len(same.track) == counts["/scan"]
+    assert same.deskewed_scans == counts["/scan"]
     # the published poses of scans (others came from odometry while the lidar spun up; the
     # scan being processed at shutdown may have no published pose)
     k = np.clip(np.searchsorted(published[:, 0], same.track.stamps), 0, len(published) - 1)
@@ -293,6 +311,12 @@ def test_sim_record_then_replay_reproduces_the_online_poses(tmp_path: Path) -> N
     online = published[k[matched], 1:]
     # identical up to the yaw's trip through a quaternion in the recorded odometry (~1e-16)
     assert np.max(np.abs(same.track.poses[matched, :2] - online)) < 1e-9
+    # not deskewing them gives other poses: replay really applies the recorded deskewing
+    raw_scans = replay_log(
+        log, grid, ReplayOptions(initial_pose=(-2.0, -0.5, 0.0), seed=0, deskew=False)
+    )
+    assert raw_scans.deskewed_scans == 0
+    assert np.max(np.abs(raw_scans.track.poses[matched, :2] - online)) > 1e-4
     # another seed: the same trajectory within 2 cm once the first seconds' cloud has pulled in
     other = replay_log(log, grid, ReplayOptions(initial_pose=(-2.0, -0.5, 0.0), seed=1))
     gap = np.hypot(*(other.track.poses[matched, :2] - online).T)

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from bridge.net.payloads import InitialPoseCommand
 from bridge.service.localizer import (
     INITIAL_POSE_COVARIANCE,
     Localizer,
     OdometryHistory,
+    RevolutionMotion,
+    beam_time_offsets,
     cov3_from_ros,
     deskew,
 )
@@ -151,7 +152,7 @@ def test_tracks_a_robot_on_the_real_map(world_map: object) -> None:
         range_max=3.5,  # type: ignore[arg-type]
         config=MCLConfig(particles=1000, seed=3),
     )
-    loc.initialize(InitialPoseCommand(-2.0, -0.5, 0.0))  # AMCL's spread: σ 0.5 m, 15°
+    loc.initialize_pose((-2.0, -0.5, 0.0))  # AMCL's spread: σ 0.5 m, 15°
     truth = np.array([-2.1, -0.45, 0.05])
     odom = np.zeros(3)
     for _ in range(40):  # forward 2 cm and a little turn per scan, odometry exact
@@ -181,10 +182,7 @@ def test_standing_still_weights_once_and_odometry_alone_grows_the_covariance(
         range_max=3.5,  # type: ignore[arg-type]
         config=MCLConfig(particles=500, seed=1),
     )
-    cov = [0.0] * 36
-    cov[0] = cov[7] = 0.01**2
-    cov[35] = math.radians(1) ** 2
-    loc.initialize(InitialPoseCommand(-2.0, -0.5, 0.0, tuple(cov)))
+    loc.initialize_pose((-2.0, -0.5, 0.0), np.diag([0.01**2, 0.01**2, math.radians(1) ** 2]))
     ranges, angles = _scan_at(caster, (-2.0, -0.5, 0.0))
     first = loc.scan_update(1.0, (0.0, 0.0, 0.0), ranges, angles, with_particles=True)
     second = loc.scan_update(1.2, (0.0, 0.0, 0.0), ranges, angles)
@@ -214,7 +212,7 @@ def test_global_initialisation_spreads_over_the_free_map(world_map: object) -> N
         config=MCLConfig(particles=500, seed=0),
     )
     assert not loc.initialized
-    loc.initialize(InitialPoseCommand(global_localization=True))
+    loc.initialize_global()
     p = loc.mcl.particles
     assert loc.initialized and p[:, 0].std() > 0.8 and p[:, 1].std() > 0.8
 
@@ -235,9 +233,9 @@ def test_standing_unconverged_keeps_localizing_until_it_converges(
     )
     truth = (-2.0, -0.5, 0.0)
     if start == "global":
-        loc.initialize(InitialPoseCommand(global_localization=True))
+        loc.initialize_global()
     else:  # nav2's default spread around a guess 30 cm and 10° off
-        loc.initialize(InitialPoseCommand(-1.75, -0.35, math.radians(10)))
+        loc.initialize_pose((-1.75, -0.35, math.radians(10)))
     ranges, angles = _scan_at(caster, truth)
     results = [loc.scan_update(1.0 + 0.2 * i, (0.0, 0.0, 0.0), ranges, angles) for i in range(150)]
     last = results[-1]
@@ -247,3 +245,59 @@ def test_standing_unconverged_keeps_localizing_until_it_converges(
     assert loc.searching_scans > 5
     # once converged it stops re-weighting the same scan
     assert not results[-1].weighted and loc.status()["searching_scans"] == loc.searching_scans
+
+
+# --- deskewing in the cycle: a robot spinning in place at the burger's top speed ---------------
+
+
+def _spinning_scan(
+    caster: object, pose_at: object, t0: float, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """An LDS-01 revolution of a robot moving during it: reading k is taken at t0 + k·dt, from
+    the sensor pose at that time, and lands in beam 359 - k (drivers/scan.py)."""
+    k = np.arange(360)
+    beams = 359 - k
+    poses = np.array([pose_at(t0 + i * dt) for i in k])  # type: ignore[operator]
+    sx = poses[:, 0] + np.cos(poses[:, 2]) * LASER[0]
+    sy = poses[:, 1] + np.sin(poses[:, 2]) * LASER[0]
+    angles = np.arange(360) * (2 * math.pi / 360)
+    z = caster.cast(sx, sy, poses[:, 2] + angles[beams])  # type: ignore[attr-defined]
+    ranges = np.zeros(360, dtype=np.float32)
+    ranges[beams] = np.where(z >= 3.5, 0.0, z)
+    return ranges, angles
+
+
+@pytest.mark.parametrize("deskewed", [True, False])
+def test_deskewing_keeps_a_fast_spinning_robot_localized(world_map: object, deskewed: bool) -> None:
+    """2.8 rad/s: one 0.2 s revolution spans 32°. Deskewed, the filter holds the pose within
+    2 cm / 1°; fed the skewed scans as they are, it does not (measured: see the asserts)."""
+    caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
+    loc = Localizer(
+        world_map,
+        laser_pose=LASER,
+        range_min=0.12,
+        range_max=3.5,  # type: ignore[arg-type]
+        config=MCLConfig(particles=1000, alphas=(0.05,) * 4, seed=5),
+    )
+    w, dt = 2.8, 0.2 / 360
+    truth = lambda t: (-2.0, -0.5, w * t)  # noqa: E731
+    loc.initialize_pose(truth(0.1), np.diag([0.02**2, 0.02**2, math.radians(2) ** 2]))
+    errors = []
+    for i in range(25):  # 5 s, 14 turns
+        t0 = 0.2 * i
+        ranges, angles = _spinning_scan(caster, truth, t0, dt)
+        mid = t0 + 179.5 * dt
+        x, y, yaw = truth(mid)
+        motion = RevolutionMotion(0.0, w, beam_time_offsets(t0, dt, 360, 359, mid))
+        r = loc.scan_update(
+            mid, (x, y, yaw), ranges, angles, motion=motion if deskewed else None
+        )
+        errors.append((math.hypot(r.x - x, r.y - y), abs(math.remainder(r.yaw - yaw, 2 * math.pi))))
+    e = np.array(errors[5:])
+    rms_pos, rms_yaw = np.sqrt(np.mean(e**2, axis=0))
+    print(f"deskew {deskewed}: {100 * rms_pos:.1f} cm, {math.degrees(rms_yaw):.2f}°")
+    assert loc.deskewed_scans == (25 if deskewed else 0)
+    if deskewed:
+        assert rms_pos < 0.02 and rms_yaw < math.radians(1.0)
+    else:
+        assert rms_pos > 0.02 or rms_yaw > math.radians(1.0)

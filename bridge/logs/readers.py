@@ -19,7 +19,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ODOM_UPDATE_TOPIC", "SCAN_ODOM_TOPIC", "LogError", "LogScan", "RobotLog", "read_log"]
+__all__ = [
+    "ODOM_UPDATE_TOPIC",
+    "SCAN_DESKEW_TOPIC",
+    "SCAN_ODOM_TOPIC",
+    "LogError",
+    "LogScan",
+    "RobotLog",
+    "read_log",
+]
 
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
@@ -30,6 +38,10 @@ SCAN_ODOM_TOPIC = "scan_odom"
 # ... and the estimator's odometry-only updates (while the lidar was down); both are logged at
 # the time the estimator took them, which orders them against each other
 ODOM_UPDATE_TOPIC = "odom_update"
+# ... and, for every scan it deskewed, what deskewing took: std_msgs/Float64MultiArray
+# [scan mid time s, v m/s, w rad/s, first beam (-1: LaserScan order)] (docs/bridge.md)
+SCAN_DESKEW_TOPIC = "scan_deskew"
+DESKEW_TYPE = "std_msgs/msg/Float64MultiArray"
 
 
 class LogError(Exception):
@@ -78,6 +90,7 @@ class RobotLog:
     odom_update_stamps: np.ndarray | None = None
     odom_update_poses: np.ndarray | None = None
     odom_update_order: np.ndarray | None = None
+    scan_deskew: np.ndarray | None = None  # (D, 4) SCAN_DESKEW_TOPIC rows, by mid time
 
     @property
     def duration(self) -> float:
@@ -195,6 +208,7 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
     odom: dict[str, list[tuple[float, float, float, float, float]]] = {}
     scans: list[LogScan] = []
     static: list[tuple[str, float, float, float]] = []  # child frame, x, y, yaw
+    deskew: list[tuple[float, ...]] = []
     try:
         scan_t = _pick(reader.connections, SCAN_TYPE, scan_topic, "scan")
         odom_t = _pick(reader.connections, ODOM_TYPE, odom_topic, "odom")
@@ -203,10 +217,15 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
             for name in (SCAN_ODOM_TOPIC, ODOM_UPDATE_TOPIC)
         }
         odom_topics = {odom_t: "odom", **{t: n for n, t in extra.items() if t is not None}}
+        deskew_t = {
+            c.topic
+            for c in reader.connections
+            if c.msgtype == DESKEW_TYPE and c.topic.rsplit("/", 1)[-1] == SCAN_DESKEW_TOPIC
+        }
         wanted = [
             c
             for c in reader.connections
-            if c.topic == scan_t or c.topic in odom_topics or c.topic == "/tf_static"
+            if c.topic in (scan_t, "/tf_static") or c.topic in odom_topics or c.topic in deskew_t
         ]
         for conn, t_ns, raw in _messages(reader, p, wanted):
             try:
@@ -217,6 +236,8 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
                 scans.append(_laser_scan(msg))
             elif conn.topic in odom_topics:
                 odom.setdefault(odom_topics[conn.topic], []).append(_odometry(msg, t_ns))
+            elif conn.topic in deskew_t and len(msg.data) == 4:
+                deskew.append(tuple(float(v) for v in msg.data))
             elif conn.msgtype == TF_TYPE:
                 static += [
                     (tf.child_frame_id, tf.transform.translation.x, tf.transform.translation.y,
@@ -249,6 +270,8 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
             setattr(log, f"{name}_poses", a[:, 1:4])
             setattr(log, f"{name}_order", a[:, 4])
             log.topics[name] = str(extra[name])
+    if deskew:
+        log.scan_deskew = np.asarray(sorted(deskew), dtype=np.float64)
     return log
 
 

@@ -24,7 +24,7 @@ from typing import IO, Any
 import numpy as np
 
 import drivers.serial_io as serial_io
-from bridge.logs.readers import ODOM_UPDATE_TOPIC, SCAN_ODOM_TOPIC
+from bridge.logs.readers import DESKEW_TYPE, ODOM_UPDATE_TOPIC, SCAN_DESKEW_TOPIC, SCAN_ODOM_TOPIC
 from bridge.net.ros2 import (
     LASER_SCAN,
     ODOMETRY,
@@ -67,7 +67,9 @@ TOPICS = {
     "pose": "/amcl_pose",
     "scan_odom": "/" + SCAN_ODOM_TOPIC,  # the odometry pose the estimator used, per scan
     "odom_update": "/" + ODOM_UPDATE_TOPIC,  # odometry-only estimator updates (lidar down)
+    "scan_deskew": "/" + SCAN_DESKEW_TOPIC,  # what the estimator deskewed each scan with
 }
+DESKEW_LABEL = "t_ref_s,v_mps,w_radps,first_beam"
 
 
 class RecorderError(Exception):
@@ -154,6 +156,29 @@ class Recorder:
         data = encode_odometry(stamp, odom[0], odom[1], odom[2], 0.0, 0.0)
         self._write(self.topics["scan_odom"], ODOMETRY, stamp, data, log_time)
         self.counts["scan_odom"] += 1
+
+    def write_scan_deskew(
+        self,
+        stamp: float,
+        v: float,
+        w: float,
+        first_beam: int | None,
+        log_time: float | None = None,
+    ) -> None:
+        """What the estimator deskewed the scan it timed at ``stamp`` with: the body twist (v,
+        w) over the revolution and the beam of its first reading (None: LaserScan order), as
+        float64 [stamp, v, w, first_beam or -1], so replay rebuilds the very same beam poses."""
+        t = typestore().types
+        dim = t["std_msgs/msg/MultiArrayDimension"](label=DESKEW_LABEL, size=4, stride=4)
+        msg = t[DESKEW_TYPE](
+            layout=t["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0),
+            data=np.array(
+                [stamp, v, w, -1 if first_beam is None else first_beam], dtype=np.float64
+            ),
+        )
+        data = bytes(typestore().serialize_cdr(msg, DESKEW_TYPE))
+        self._write(self.topics["scan_deskew"], DESKEW_TYPE, stamp, data, log_time)
+        self.counts["scan_deskew"] += 1
 
     def write_odometry_update(
         self, stamp: float, odom: tuple[float, float, float], log_time: float | None = None
@@ -371,9 +396,11 @@ class ServiceRecording:
         stamp: float,
         odom: tuple[float, float, float],
         lidar_offset_x_m: float | None = None,
+        motion: Any = None,
     ) -> None:
-        """A scan the estimator takes, timed at ``stamp`` with odometry pose ``odom``; the
-        lidar's mounting (x offset from base_footprint) goes to /tf_static once known."""
+        """A scan the estimator takes, timed at ``stamp`` with odometry pose ``odom``, and
+        deskewed with ``motion`` (bridge.service.localizer.RevolutionMotion: .v, .w) when not
+        None; the lidar's mounting (x offset from base_footprint) goes to /tf_static once known."""
         if self.bag is None:
             return
         if lidar_offset_x_m is not None and not self._laser_frame_written:
@@ -382,7 +409,10 @@ class ServiceRecording:
             )
             self._laser_frame_written = True
         self.bag.write_scan(scan)
-        self.bag.write_scan_odometry(stamp, odom, time.time())
+        now = time.time()
+        self.bag.write_scan_odometry(stamp, odom, now)
+        if motion is not None:
+            self.bag.write_scan_deskew(stamp, motion.v, motion.w, scan.first_beam, now)
 
     def odometry_update(self, stamp: float, odom: tuple[float, float, float]) -> None:
         """An odometry-only estimator update (the lidar is down), in the same order as scans."""

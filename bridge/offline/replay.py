@@ -1,13 +1,16 @@
 """Offline localization on a recorded log (``tb3-bridge replay``), as fast as the machine allows.
 
-One pass over the log's scans in time order, through the service's own estimator cycle
-(bridge/service/localizer.py ``Localizer.scan_update``: predict with the odometry step, weight with
-the beam model when the robot moved, resample when the ESS is low). Each scan is timed, as in
-the service, at the middle of its revolution, and the odometry pose there is interpolated
-between the two odometry messages around it — or, for a recording made by the bridge, read
-from the per-scan poses the service itself used (``scan_odom``), so that the same seed gives
-the same poses. :func:`build_localizer` configures it as the service does ([mcl],
-[beam_model]), with the beam model's z_max set to the scan's ``range_max``.
+One pass over the log's scans in time order, through the service's own Localizer and so the
+one MCL cycle (bridge/service/localizer.py, estimator/mcl ``MonteCarloLocalization.cycle``).
+Each scan is timed, as in the service, at the middle of its revolution, and the odometry pose
+there is interpolated between the two odometry messages around it — or, for a recording made
+by the bridge, read from the per-scan poses the service itself used (``scan_odom``), so that
+the same seed gives the same poses. Deskewing follows the same rule: a bridge recording says
+how the service deskewed each scan (``scan_deskew``: the twist and the first beam); other
+logs are deskewed with the odometry's twist over the revolution and the LaserScan's beam
+timing (beam i at stamp + i · time_increment; none when time_increment is 0).
+:func:`build_localizer` configures it as the service does ([mcl], [beam_model], the ray
+caster of ``make_ray_caster(..., "auto")``), with z_max the scan's ``range_max``.
 
 Before the first step the map is checked against the log (:func:`check_initial_pose`,
 :func:`scan_fit`), so a wrong map or initial pose gives a clear error instead of a lost filter.
@@ -26,13 +29,18 @@ import numpy as np
 
 from bridge.logs.poses import PoseTrack
 from bridge.logs.readers import LogScan, RobotLog
-from bridge.net.payloads import InitialPoseCommand
-from bridge.service.localizer import Localizer, cov3_from_ros
+from bridge.service.localizer import (
+    Localizer,
+    RevolutionMotion,
+    beam_time_offsets,
+    cov3_from_ros,
+    revolution_twist,
+)
 from estimator.evaluation import interpolate_poses
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig
 from estimator.raycast import make_ray_caster
-from estimator.sensors import BeamModel, BeamModelParams
+from estimator.sensors import BeamModelParams
 
 __all__ = [
     "DEFAULT_BEAMS",
@@ -52,12 +60,6 @@ DEFAULT_BEAMS = 60  # BeamModel's own default (beams per scan, spread over the v
 # nav2_amcl's initial pose covariance: 0.25 m², 0.25 m², (π/12)² rad²
 # (docs/protocols/zenoh-ros2.md §4)
 DEFAULT_INITIAL_STD = (0.5, 0.5, math.pi / 12)
-# A LUT ray caster is kept to maps whose table fits at 512 θ bins in its 64 MB budget
-# (TurtleBot3-sized maps); on bigger maps (the ACES building: 300k free cells) the table would
-# drop to 64 bins (5.6°), so those cast by marching the distance transform instead.
-_LUT_MAX_FREE_CELLS = 64 * 2**20 // (512 * 2)
-_TABLE_STEP_M = 0.005  # BeamModel's default table step
-_TABLE_CELLS = 1000  # at most this many steps per axis of the beam model's log table
 # A return "fits" the map when it ends this close to an occupied cell (scan_fit); the replay
 # refuses to start when fewer than MIN_INITIAL_FIT of the first scan's returns fit
 FIT_RADIUS_M = 0.5
@@ -81,7 +83,8 @@ class ReplayOptions:
     max_range: float | None = None  # None: the first scan's range_max
     mcl: Mapping[str, Any] = field(default_factory=dict)  # MCLConfig keywords ([mcl])
     beam_model: Mapping[str, Any] = field(default_factory=dict)  # BeamModelParams ([beam_model])
-    ray_caster: str = "auto"  # auto | lut | march | exact
+    ray_caster: str = "auto"  # auto | lut | march | exact (estimator.raycast.make_ray_caster)
+    deskew: bool = True  # as the service: a bridge recording's scans as it deskewed them
     start: float = 0.0  # s after the log's first scan
     duration: float | None = None  # s of log to replay (None: to the end)
     map_check: bool = True  # refuse a first scan that does not fit the map at the initial pose
@@ -101,6 +104,8 @@ class ReplayResult:
     final_fit: float
     mcl_status: dict[str, object] = field(default_factory=dict)
     odometry: str = "interpolated"  # or "scan_odom": the bridge's own per-scan poses
+    deskewed_scans: int = 0
+    ray_caster: str = ""  # the caster's summary() (method, memory, accuracy)
 
     @property
     def scans_per_s(self) -> float:
@@ -125,13 +130,12 @@ def build_localizer(
     beam_model: Mapping[str, Any] | None = None,
     ray_caster: str = "auto",
 ) -> Localizer:
-    """The service's localizer (bridge/service/localizer.py), configured as the service configures it.
+    """The service's localizer (bridge/service/localizer.py), configured as the service does.
 
     mcl / beam_model: the [mcl] / [beam_model] keywords (MCLConfig, BeamModelParams);
     particles and seed override theirs (None: keep). z_max is ``max_range`` unless
-    beam_model says otherwise, as in the service. On TurtleBot3-sized maps this *is* the
-    service's Localizer; on big maps or long ranges the ray caster and log table differ
-    (the Localizer is given its sensor model), the cycle does not.
+    beam_model says otherwise, as in the service; the ray caster is the one
+    ``make_ray_caster`` chooses for ``ray_caster`` ("auto": the service's choice).
     """
     mcl_kw = dict(mcl or {})
     if particles is not None:
@@ -141,41 +145,18 @@ def build_localizer(
     try:
         config = MCLConfig(**mcl_kw)
         params = BeamModelParams(**{"max_range": float(max_range), **dict(beam_model or {})})
+        caster = make_ray_caster(grid, params.max_range, ray_caster)
     except (TypeError, ValueError) as exc:
         raise ReplayError(f"estimator settings: {exc}") from exc
-    method = ray_caster
-    if method == "auto":
-        method = "lut" if int(grid.free_mask.sum()) <= _LUT_MAX_FREE_CELLS else "march"
-    # BeamModel's log-density table is (z_max / step)² entries: its 5 mm default step is kept
-    # up to 5 m of range, and coarsened beyond (50 m: 5 cm, ≪ σ_hit) so it stays ~4 MB
-    table_step = max(_TABLE_STEP_M, params.max_range / _TABLE_CELLS)
-    if method == "lut" and table_step == _TABLE_STEP_M:
-        return Localizer(
-            grid,
-            laser_pose=laser_pose,
-            range_min=range_min,
-            range_max=float(max_range),
-            config=config,
-            beam_params=dict(beam_model or {}),
-            max_beams=beams,
-        )
-    caster = make_ray_caster(grid, params.max_range, method)
-    model = BeamModel(
-        grid,
-        params,
-        caster,
-        laser_pose,
-        max_beams=beams or None,
-        range_min=range_min,
-        table_step=table_step,
-    )
     return Localizer(
         grid,
         laser_pose=laser_pose,
         range_min=range_min,
         range_max=float(max_range),
         config=config,
-        sensor_model=model,
+        beam_params=dict(beam_model or {}),
+        max_beams=beams,
+        caster=caster,
     )
 
 
@@ -244,6 +225,9 @@ def scan_fit(
 
 # -- the replay ------------------------------------------------------------------------------
 ProgressFn = Callable[[int, int, float], None]  # (scans done, scans total, log seconds done)
+# after each scan's cycle: (index, scans total, scan, odometry pose, PoseResult, Localizer); it may
+# block, which paces the replay (replay --view, bridge/view/replay_view.py)
+ScanHook = Callable[[int, int, LogScan, tuple[float, float, float], Any, Localizer], None]
 
 
 _SAME_STAMP_S = 1e-6  # a scan and its scan_odom pose: the same time through a ROS Time (1 ns)
@@ -251,12 +235,17 @@ _SAME_STAMP_S = 1e-6  # a scan and its scan_odom pose: the same time through a R
 
 def _window(log: RobotLog, opts: ReplayOptions) -> list[int]:
     """Indices of the scans to replay: inside --start/--duration and the odometry's span;
-    for a bridge recording, only the scans the service's estimator took (scan_odom)."""
+    for a bridge recording, only the scans the service's estimator took (scan_odom), in the
+    order it took them (a lidar whose bytes arrive in bursts on a loaded machine can give a
+    revolution an earlier stamp than the one before it)."""
     t0 = log.scans[0].stamp + opts.start
     t1 = math.inf if opts.duration is None else t0 + opts.duration
     chosen = [i for i, s in enumerate(log.scans) if t0 <= s.stamp <= t1]
     if log.scan_odom_stamps is not None:  # the service's own pose for it, whatever /odom has
-        return [i for i in chosen if _scan_odom_index(log, log.scans[i].mid_stamp) is not None]
+        taken = {i: _scan_odom_index(log, log.scans[i].mid_stamp) for i in chosen}
+        order = log.scan_odom_order
+        kept = [i for i in chosen if taken[i] is not None]
+        return kept if order is None else sorted(kept, key=lambda i: order[taken[i]])  # type: ignore[index]
     lo, hi = log.odom_stamps[0], log.odom_stamps[-1]
     return [i for i in chosen if lo <= log.scans[i].stamp <= hi]
 
@@ -288,6 +277,7 @@ def replay_log(
     grid: OccupancyGrid,
     opts: ReplayOptions | None = None,
     progress: ProgressFn | None = None,
+    on_scan: ScanHook | None = None,
 ) -> ReplayResult:
     """Localize every scan of ``log`` on ``grid``; see the module docstring."""
     opts = opts or ReplayOptions()
@@ -325,8 +315,18 @@ def replay_log(
     odom = _odometry_at_scans(log, chosen, stamps)
     t_start = time.perf_counter()
     updates, order = _service_updates(log, chosen, opts)
+    scans = [log.scans[i] for i in chosen]
+    motions = _motions(
+        log,
+        scans,
+        odom_at=None
+        if log.scan_odom_stamps is not None
+        else (lambda t: interpolate_poses(log.odom_stamps, log.odom_poses, t)[0]),
+    )
+    if not opts.deskew:
+        motions = [None] * len(scans)
     poses, covs = _track(
-        loc, [log.scans[i] for i in chosen], stamps, odom, progress, updates, order
+        loc, scans, stamps, odom, progress, updates, order, motions, on_scan=on_scan
     )
     wall = time.perf_counter() - t_start
     last = log.scans[chosen[-1]]
@@ -346,6 +346,8 @@ def replay_log(
         final_fit=final_fit,
         mcl_status=loc.status(),
         odometry="scan_odom" if log.scan_odom_stamps is not None else "interpolated",
+        deskewed_scans=loc.deskewed_scans,
+        ray_caster=loc.sensor_model.caster.summary(),
     )
 
 
@@ -357,6 +359,8 @@ def _track(
     progress: ProgressFn | None,
     updates: list[tuple[float, float, np.ndarray]] | None = None,
     order: np.ndarray | None = None,
+    motions: list[RevolutionMotion | None] | None = None,
+    on_scan: ScanHook | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One Localizer cycle per scan: poses (N, 3) and covariances (N, 3, 3).
 
@@ -371,12 +375,55 @@ def _track(
             _, t, pose = pending.pop(0)
             loc.odometry_update(t, (float(pose[0]), float(pose[1]), float(pose[2])))
         x, y, yaw = (float(v) for v in odom[k])
-        result = loc.scan_update(float(stamps[k]), (x, y, yaw), scan.ranges, scan.angles())
+        motion = motions[k] if motions is not None else None
+        result = loc.scan_update(
+            float(stamps[k]), (x, y, yaw), scan.ranges, scan.angles(), motion=motion
+        )
         poses[k] = (result.x, result.y, result.yaw)
         covs[k] = cov3_from_ros(result.covariance)
+        if on_scan is not None:
+            on_scan(k, len(scans), scan, (x, y, yaw), result, loc)
         if progress is not None:
             progress(k + 1, len(scans), stamps[k] - stamps[0])
     return poses, covs
+
+
+def _motions(
+    log: RobotLog,
+    scans: list[LogScan],
+    odom_at: Callable[[np.ndarray], np.ndarray] | None,
+) -> list[RevolutionMotion | None]:
+    """How to deskew each scan: a bridge recording's own record (scan_deskew, matched by the
+    scan's mid time; None where the service did not deskew), else (``odom_at``: odometry
+    poses (N, 3) at times (N,)) the odometry's twist over the revolution, LaserScan order."""
+    if odom_at is None:
+        rows = log.scan_deskew if log.scan_deskew is not None else np.zeros((0, 4))
+        out: list[RevolutionMotion | None] = []
+        for scan in scans:
+            t = scan.mid_stamp
+            k = int(np.searchsorted(rows[:, 0], t)) if len(rows) else 0
+            hit = [
+                j for j in (k - 1, k) if 0 <= j < len(rows) and abs(rows[j, 0] - t) < _SAME_STAMP_S
+            ]
+            if not hit:
+                out.append(None)
+                continue
+            _, v, w, first = rows[hit[0]]
+            first_beam = None if first < 0 else int(first)
+            dt = beam_time_offsets(scan.stamp, scan.time_increment, len(scan.ranges), first_beam, t)
+            out.append(RevolutionMotion(float(v), float(w), dt))
+        return out
+    motions: list[RevolutionMotion | None] = [None] * len(scans)
+    timed = [k for k, s in enumerate(scans) if s.time_increment > 0 and len(s.ranges) > 1]
+    if not timed:
+        return motions
+    ends = odom_at(np.array([[scans[k].stamp, scans[k].stamp_end] for k in timed]).ravel())
+    for j, k in enumerate(timed):
+        s = scans[k]
+        v, w = revolution_twist(ends[2 * j], ends[2 * j + 1], s.stamp_end - s.stamp)
+        dt = beam_time_offsets(s.stamp, s.time_increment, len(s.ranges), None, s.mid_stamp)
+        motions[k] = RevolutionMotion(v, w, dt)
+    return motions
 
 
 def _service_updates(
@@ -419,7 +466,7 @@ def _initialize(
 ) -> float | None:
     """Place the particles; with a pose, check it and the first scan against the map."""
     if opts.initial_pose == "global":
-        loc.initialize(InitialPoseCommand(global_localization=True))
+        loc.initialize_global()
         return None
     check_initial_pose(grid, opts.initial_pose)
     fit = scan_fit(
@@ -438,11 +485,7 @@ def _initialize(
             "in unknown space, off the map or in open space). Wrong map, wrong initial pose, "
             "or a laser mounting pose to give with --laser-pose? (--no-map-check goes on anyway)"
         )
-    x, y, yaw = opts.initial_pose
-    cov = np.zeros((6, 6))
-    for i, sd in zip((0, 1, 5), opts.initial_std, strict=True):
-        cov[i, i] = sd * sd
-    loc.initialize(InitialPoseCommand(x, y, yaw, tuple(cov.ravel().tolist())))
+    loc.initialize_pose(opts.initial_pose, np.diag(np.square(opts.initial_std)))
     return fit
 
 

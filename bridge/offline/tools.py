@@ -106,6 +106,7 @@ def _replay(config: BridgeConfig) -> int:
         mcl=config.mcl,
         beam_model=config.beam_model,
         ray_caster=r.ray_caster,
+        deskew=config.estimator.deskew,
         start=r.start,
         duration=r.duration,
         map_check=r.map_check,
@@ -143,7 +144,8 @@ def _report_replay(r: ReplayResult) -> None:
     print(
         f"done: {r.scans_used} scans ({r.scans_skipped} skipped) in {r.wall_time_s:.1f} s: "
         f"{r.scans_per_s:.1f} scans/s, {r.real_time_factor:.1f}x real time; "
-        f"{r.particles} particles, z_max {r.max_range:g} m"
+        f"{r.particles} particles, z_max {r.max_range:g} m; ray caster {r.ray_caster}; "
+        f"{r.deskewed_scans} scans deskewed"
     )
     print(
         f"final pose: x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f}°; scan returns "

@@ -5,7 +5,8 @@ thread) → run → ordered shutdown (motors to cmd_vel 0, lidar 'e', Zenoh unde
 
 One scan's path: the lidar driver calls :meth:`BridgeService._on_scan` on the loop the moment
 the revolution's last packet arrived; the odometry pose at the middle of the revolution is read
-from :class:`~bridge.service.localizer.OdometryHistory`; the job goes to the estimator thread (a
+from :class:`~bridge.service.localizer.OdometryHistory`, with the odometry's twist over the
+revolution to deskew it (``estimator.deskew``); the job goes to the estimator thread (a
 single-worker executor, so heartbeats and serial reads on the loop never wait for it); the
 result is published as ``NS/pose`` and the time from the last byte to the put is recorded.
 While no scan arrives for :data:`LIDAR_DOWN_S`, poses come from odometry alone.
@@ -24,7 +25,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from bridge.config import BridgeConfig
@@ -32,7 +32,15 @@ from bridge.logs.record import ServiceRecording
 from bridge.net.payloads import CmdVel, InitialPoseCommand
 from bridge.net.security import exposure_warning
 from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
-from bridge.service.localizer import Localizer, OdometryHistory, PoseResult
+from bridge.service.localizer import (
+    Localizer,
+    OdometryHistory,
+    PoseResult,
+    RevolutionMotion,
+    beam_time_offsets,
+    cov3_from_ros,
+    revolution_twist,
+)
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
 from drivers.health import percentiles
@@ -81,7 +89,7 @@ class _ScanJob:
     t_last_byte: float
     stamp: float  # the middle of the revolution: the pose the scan is most representative of
     odom: tuple[float, float, float]
-    beam_odom: np.ndarray | None  # (B, 3) odometry pose at each beam's time (for deskewing)
+    motion: RevolutionMotion | None  # the robot's motion during the revolution (deskewing)
 
 
 class BridgeService:
@@ -196,15 +204,26 @@ class BridgeService:
         odom = self.odometry.at(stamp) or (
             (latest.x, latest.y, latest.yaw) if latest else (0.0, 0.0, 0.0)
         )
-        beam_odom = self.odometry.poses_at(scan.beam_times())
+        motion = self._revolution_motion(scan, stamp) if self.config.estimator.deskew else None
         if self._jobs.qsize() >= MAX_QUEUED_SCANS:
             self._jobs.get_nowait()
             self.scans_dropped += 1
-        self._jobs.put_nowait(_ScanJob(scan, t_last_byte, stamp, odom, beam_odom))
+        self._jobs.put_nowait(_ScanJob(scan, t_last_byte, stamp, odom, motion))
         if self.io is not None and self._loop is not None:
             self._loop.call_soon(
                 self.io.publish_scan, scan
             )  # after the hand-off: not on the latency path
+
+    def _revolution_motion(self, scan: Scan, stamp: float) -> RevolutionMotion | None:
+        """The odometry's twist from the revolution's first reading to its last (the newest
+        odometry sample is extrapolated along its arc when the last reading is newer), and
+        each beam's time from ``stamp``; None without odometry."""
+        start, end = self.odometry.at(scan.stamp), self.odometry.at(scan.stamp_end)
+        if start is None or end is None:
+            return None
+        v, w = revolution_twist(start, end, scan.stamp_end - scan.stamp)
+        dt = beam_time_offsets(scan.stamp, scan.time_increment, len(scan), scan.first_beam, stamp)
+        return RevolutionMotion(v, w, dt)
 
     def wheels_ready(self) -> bool:
         """The wheel source can take velocity commands now (WheelSource.ready: connected,
@@ -228,7 +247,7 @@ class BridgeService:
         if self.localizer is None or self._executor is None:
             self._pending_initial = cmd  # applied when the estimator starts
             return
-        future = self._executor.submit(self.localizer.initialize, cmd)
+        future = self._executor.submit(_initialize, self.localizer, cmd)
         future.add_done_callback(_log_failure("initial pose"))
 
     # -- tasks ----------------------------------------------------------------------------------------
@@ -248,8 +267,9 @@ class BridgeService:
         _, range_max = self._lidar_limits()
         max_range = float(dict(self.config.beam_model).get("max_range", range_max))
         self._caster = await self._loop.run_in_executor(
-            self._executor, make_ray_caster, self.grid, max_range, "lut"
+            self._executor, make_ray_caster, self.grid, max_range, "auto"
         )
+        log.info("ray caster: %s", self._caster.summary())
         if self._caster.build_time_s > 2.0:
             log.warning(
                 "built the ray-casting table for this map in %.0f s (cached for the next runs)",
@@ -284,7 +304,7 @@ class BridgeService:
         localizer = await self._loop.run_in_executor(self._executor, build)
         if self._pending_initial is not None:
             await self._loop.run_in_executor(
-                self._executor, localizer.initialize, self._pending_initial
+                self._executor, _initialize, localizer, self._pending_initial
             )
             self._pending_initial = None
         self.localizer = localizer
@@ -307,7 +327,7 @@ class BridgeService:
             if self.recording is not None:  # what the estimator takes, for an exact replay
                 model = self.model
                 offset = model.lidar_offset_x_m if model is not None else None
-                self.recording.scan(job.scan, job.stamp, job.odom, offset)
+                self.recording.scan(job.scan, job.stamp, job.odom, offset, job.motion)
             self._busy = True
             step = functools.partial(
                 localizer.scan_update,
@@ -315,6 +335,7 @@ class BridgeService:
                 job.odom,
                 job.scan.ranges,
                 job.scan.angles(),
+                motion=job.motion,
                 with_particles=with_particles,
             )
             try:
@@ -411,6 +432,9 @@ class BridgeService:
                 "update_ms": percentiles(self.update_ms),
                 "scans_received": self.scans_received,
                 "scans_dropped": self.scans_dropped,
+                "deskew": self.config.estimator.deskew,
+                # what make_ray_caster(..., "auto") chose, with its accuracy_within_one_cell
+                "ray_caster": self._caster.describe() if self._caster is not None else None,
                 **(self.localizer.status() if self.localizer else {}),
             },
             "pose": {
@@ -502,6 +526,15 @@ def _safe_status(device: Supervised) -> dict[str, Any]:
         return device.status()
     except Exception as exc:  # a status bug must not stop NS/status
         return {"connected": False, "status_error": str(exc)}
+
+
+def _initialize(localizer: Localizer, cmd: InitialPoseCommand) -> None:
+    """An NS/initialpose request, converted to the Localizer's plain values."""
+    if cmd.global_localization:
+        localizer.initialize_global()
+    else:
+        cov = None if cmd.covariance is None else cov3_from_ros(cmd.covariance)
+        localizer.initialize_pose((cmd.x, cmd.y, cmd.yaw), cov)
 
 
 def _log_failure(what: str) -> Callable[[Any], None]:

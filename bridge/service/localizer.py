@@ -1,15 +1,16 @@
-"""The estimator side of the service: odometry history and MCL, scan by scan.
+"""The estimator side of the service: odometry history, deskewing, and feeding the MCL cycle.
 
 No asyncio here. :class:`OdometryHistory` lives on the event loop (drivers feed it);
 :class:`Localizer` lives on the one estimator thread (bridge/service/core.py hands it every job
 through a single-worker executor, so scans and initial-pose requests are applied in order).
 
-Per revolution (issue 5 §1): the odometry pose at the scan's time (interpolated), one MCL
-cycle — predict with the odometry step, weight with the beam model when the robot moved
-(always on the first scan after an initialisation), resample when the ESS is low — and a
-pose for every scan, unlike AMCL's "update only after 0.25 m". While the lidar is down,
-:meth:`Localizer.odometry_update` moves the particles with odometry alone, so the published
-covariance grows with the distance travelled (the motion model's noise).
+Per revolution: the odometry pose at the scan's time (interpolated), the scan deskewed with
+the robot's motion during the revolution (:class:`RevolutionMotion`, :func:`deskew`), then
+the one MCL cycle of estimator/mcl (``MonteCarloLocalization.cycle``: predict, gate, weight,
+resample; its policy is ``[mcl]`` configuration) — and a pose for every scan. While the lidar
+is down, :meth:`Localizer.odometry_update` moves the particles with odometry alone, so the
+published covariance grows with the distance travelled (the motion model's noise). The
+Localizer takes plain numbers and arrays; the service converts its Zenoh payloads.
 """
 
 from __future__ import annotations
@@ -23,10 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from bridge.net.payloads import InitialPoseCommand
 from drivers.samples import OdometrySample
 from estimator.maps import OccupancyGrid
-from estimator.mcl import MCLConfig, MonteCarloLocalization
+from estimator.mcl import CycleResult, MCLConfig, MonteCarloLocalization
 from estimator.raycast import RayCaster, make_ray_caster
 from estimator.sensors import BeamModel, BeamModelParams
 
@@ -35,8 +35,12 @@ __all__ = [
     "Localizer",
     "OdometryHistory",
     "PoseResult",
+    "RevolutionMotion",
+    "beam_time_offsets",
+    "build_beam_model",
     "cov3_from_ros",
     "deskew",
+    "revolution_twist",
 ]
 
 # nav2_amcl's initial pose covariance (0.5 m, 0.5 m, π/12 rad std; docs/protocols/zenoh-ros2.md §4)
@@ -45,11 +49,8 @@ INITIAL_POSE_COVARIANCE = np.diag([0.25, 0.25, (math.pi / 12) ** 2])
 MAX_EXTRAPOLATION_S = 0.25
 # beams per scan used by the beam model (BeamModel's own default, spread over the revolution)
 DEFAULT_MAX_BEAMS = 60
-# below these spreads (position std m, yaw std rad) the set counts as converged: a robot
-# standing still is then no longer re-weighted
-CONVERGED_STD = (0.10, 0.10)
-# jitter (x m, y m, yaw rad std) applied before each scan weighted while standing unconverged
-ROUGHENING_STD = (0.02, 0.02, 0.02)
+_TABLE_STEP_M = 0.005  # BeamModel's default log-density table step
+_TABLE_CELLS = 1000  # at most this many steps per axis of that table
 
 
 def _wrap(a: float) -> float:
@@ -163,6 +164,55 @@ def deskew(
     return new_r, (new_a + np.pi) % (2 * np.pi) - np.pi
 
 
+def beam_time_offsets(
+    stamp: float, time_increment: float, n: int, first_beam: int | None, t_ref: float
+) -> np.ndarray:
+    """(n,) s from ``t_ref`` to each beam's measurement: reading k is taken at ``stamp + k ·
+    time_increment`` and lands in beam ``(first_beam - k) mod n`` for a sensor turning
+    clockwise (drivers/scan.py), in beam k when ``first_beam`` is None (LaserScan order).
+    Written once for the service and replay, so both get the very same floats."""
+    k = np.arange(n, dtype=np.float64)
+    if first_beam is not None:
+        k = (first_beam - k) % n
+    return (stamp + k * time_increment) - t_ref
+
+
+def revolution_twist(
+    start: Sequence[float], end: Sequence[float], duration: float
+) -> tuple[float, float]:
+    """(v m/s, w rad/s): the constant body twist that carries odometry pose ``start`` to
+    ``end`` in ``duration`` s along a circular arc (0, 0 for a non-positive duration)."""
+    if not duration > 0:
+        return 0.0, 0.0
+    dth = _wrap(float(end[2]) - float(start[2]))
+    dx, dy = float(end[0]) - float(start[0]), float(end[1]) - float(start[1])
+    heading = float(start[2]) + 0.5 * dth  # an arc's chord points along its mean heading
+    forward = dx * math.cos(heading) + dy * math.sin(heading)
+    arc = forward / float(np.sinc(0.5 * dth / math.pi))  # chord = arc · sin(dθ/2) / (dθ/2)
+    return arc / duration, dth / duration
+
+
+@dataclass(frozen=True, slots=True)
+class RevolutionMotion:
+    """The robot's motion during one revolution, to deskew it: a constant body twist (v m/s,
+    w rad/s) and each beam's time from the scan's reference time (``beam_dt`` (B,) s)."""
+
+    v: float
+    w: float
+    beam_dt: np.ndarray
+
+    def beam_odom(self, ref: Sequence[float]) -> np.ndarray:
+        """(B, 3) odometry pose at each beam's time: ``ref`` moved along the arc."""
+        x, y, th = (float(c) for c in ref)
+        dt = np.asarray(self.beam_dt, dtype=np.float64)
+        dth = self.w * dt
+        chord = self.v * dt * np.sinc(0.5 * dth / np.pi)
+        heading = th + 0.5 * dth
+        out = np.column_stack([x + chord * np.cos(heading), y + chord * np.sin(heading), th + dth])
+        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return out
+
+
 @dataclass(frozen=True, slots=True)
 class PoseResult:
     """One published pose: what it is, where it came from and what it cost."""
@@ -179,6 +229,8 @@ class PoseResult:
     ess: float
     particles: np.ndarray | None = None  # (M, 3) copy, when asked for
     weights: np.ndarray | None = None
+    deskewed: bool = False  # the scan was deskewed before weighting
+    log_w_avg: float = math.nan  # the cycle's log average likelihood (NaN: not weighted)
 
 
 def cov3_from_ros(covariance: Sequence[float]) -> np.ndarray:
@@ -188,8 +240,38 @@ def cov3_from_ros(covariance: Sequence[float]) -> np.ndarray:
     return c[np.ix_(idx, idx)]
 
 
+def build_beam_model(
+    grid: OccupancyGrid,
+    caster: RayCaster,
+    *,
+    laser_pose: tuple[float, float, float],
+    range_min: float,
+    max_range: float,
+    beam_params: dict[str, Any] | None = None,
+    max_beams: int = DEFAULT_MAX_BEAMS,
+) -> BeamModel:
+    """The beam model every command uses: z_max = ``max_range`` unless ``beam_params`` say
+    otherwise; its log-density table keeps the 5 mm step up to 5 m of range and is coarsened
+    beyond (50 m: 5 cm, far below σ_hit), so it stays about 4 MB."""
+    params = BeamModelParams(**{"max_range": float(max_range), **(beam_params or {})})
+    table_step = max(_TABLE_STEP_M, params.max_range / _TABLE_CELLS)
+    return BeamModel(
+        grid,
+        params,
+        caster,
+        laser_pose,
+        max_beams=max_beams or None,
+        range_min=range_min,
+        table_step=table_step,
+    )
+
+
 class Localizer:
-    """MCL on one map for one lidar mounting; call every method from the same thread."""
+    """Feeds one MCL cycle (estimator/mcl) on one map for one lidar mounting; call every
+    method from the same thread.
+
+    ``sensor_model``: a ready model; without it, :func:`build_beam_model` on ``caster``
+    (the service and replay build theirs with ``make_ray_caster(..., "auto")``)."""
 
     def __init__(
         self,
@@ -204,26 +286,27 @@ class Localizer:
         sensor_model: BeamModel | None = None,
         caster: RayCaster | None = None,
     ) -> None:
-        """``sensor_model``: a ready beam model (replay builds one for building-sized maps and
-        long-range lidars); without it, the service's: a lookup-table ray caster on ``grid``
-        (``caster``, when the service built it beforehand)."""
         self.grid = grid
         if sensor_model is None:
-            params = BeamModelParams(**{"max_range": range_max, **(beam_params or {})})
             if caster is None:
-                caster = make_ray_caster(grid, params.max_range, "lut")
-            sensor_model = BeamModel(
-                grid, params, caster, laser_pose, max_beams=max_beams, range_min=range_min
+                caster = make_ray_caster(grid, float(range_max), "auto")
+            sensor_model = build_beam_model(
+                grid,
+                caster,
+                laser_pose=laser_pose,
+                range_min=range_min,
+                max_range=range_max,
+                beam_params=beam_params,
+                max_beams=max_beams,
             )
         self.sensor_model = sensor_model
         # OccupancyGrid is frozen: its fields are read-only, which the FreeSpaceMap protocol's
         # plain attributes do not admit for mypy (estimator/mcl/filter.py)
         self.mcl = MonteCarloLocalization(grid, self.sensor_model, config or MCLConfig())  # type: ignore[arg-type]
-        self._odom: np.ndarray | None = None  # odometry pose the particles correspond to
-        self._weigh_next = True
         self.scans = 0
         self.weighted_scans = 0
         self.searching_scans = 0  # weighted while standing still, unconverged (roughened)
+        self.deskewed_scans = 0
         self.odometry_only = 0
         self.initializations = 0
         self.last_compute_ms = 0.0
@@ -232,42 +315,16 @@ class Localizer:
     def initialized(self) -> bool:
         return self.mcl.initialized
 
-    def initialize(self, command: InitialPoseCommand) -> None:
-        """A Gaussian around a pose (AMCL's default spread unless a covariance is given), or global."""
-        if command.global_localization:
-            self.mcl.initialize_global()
-        else:
-            cov = (
-                INITIAL_POSE_COVARIANCE
-                if command.covariance is None
-                else cov3_from_ros(command.covariance)
-            )
-            self.mcl.initialize_gaussian((command.x, command.y, command.yaw), cov)
-        self._weigh_next = True  # the first scan after an (re)initialisation is always weighted
+    def initialize_pose(self, mean: Sequence[float], cov: np.ndarray | None = None) -> None:
+        """A Gaussian around ``mean`` (x, y, yaw) with ``cov`` (3, 3) over (x, y, yaw),
+        nav2_amcl's default spread when None; the next scan is weighted."""
+        self.mcl.initialize_gaussian(mean, INITIAL_POSE_COVARIANCE if cov is None else cov)
         self.initializations += 1
 
-    def _predict_to(self, odom: tuple[float, float, float]) -> float:
-        """Move the particles by the odometry step since the last call; the distance moved."""
-        now = np.asarray(odom, dtype=np.float64)
-        moved = 0.0
-        if self._odom is not None:
-            moved = math.hypot(now[0] - self._odom[0], now[1] - self._odom[1]) + abs(
-                _wrap(now[2] - self._odom[2])
-            )
-            if moved > 0:
-                self.mcl.predict(self._odom, now)
-        self._odom = now
-        return moved
-
-    def _converged(self) -> bool:
-        """Whether the whole set is tight (CONVERGED_STD): weighted position spread and the
-        circular spread of yaw, std = sqrt(-2 ln R) with R the mean resultant length."""
-        p, w = self.mcl.particles, self.mcl.weights
-        mx, my = float(w @ p[:, 0]), float(w @ p[:, 1])
-        var_xy = float(w @ ((p[:, 0] - mx) ** 2 + (p[:, 1] - my) ** 2))
-        r = math.hypot(float(w @ np.cos(p[:, 2])), float(w @ np.sin(p[:, 2])))
-        pos_std, yaw_std = CONVERGED_STD
-        return var_xy < pos_std**2 and r > math.exp(-(yaw_std**2) / 2)
+    def initialize_global(self) -> None:
+        """Particles uniform over the map's free space; the next scan is weighted."""
+        self.mcl.initialize_global()
+        self.initializations += 1
 
     def scan_update(
         self,
@@ -276,44 +333,41 @@ class Localizer:
         ranges: np.ndarray,
         angles: np.ndarray,
         *,
-        beam_odom: np.ndarray | None = None,
+        motion: RevolutionMotion | None = None,
         with_particles: bool = False,
     ) -> PoseResult:
         """One MCL cycle for a revolution whose odometry pose at ``stamp`` is ``odom``;
-        ``beam_odom`` (B, 3): the odometry pose at each beam's time, to :func:`deskew` it."""
+        ``motion``: the robot's motion during the revolution, to :func:`deskew` the scan."""
         started = time.perf_counter()
-        if beam_odom is not None:
+        if motion is not None:
+            beam_odom = motion.beam_odom(odom)
             ranges, angles = deskew(ranges, angles, beam_odom, odom, self.sensor_model.laser_pose)
-        moved = self._predict_to(odom)
-        # A converged filter on a robot standing still is not re-weighted: the same scan again
-        # and again would collapse the set while no motion noise spreads it. An unconverged one
-        # (after a global start or a rough initial pose) keeps localizing while it stands:
-        # each scan is weighted after roughening the set, so it searches instead of collapsing.
-        searching = moved == 0 and not self._weigh_next and not self._converged()
-        weighted = moved > 0 or self._weigh_next or searching
-        if searching:
-            self.mcl.roughen(ROUGHENING_STD)
-            self.searching_scans += 1
-        if weighted:
-            self.mcl.update(ranges, angles)
-            self._weigh_next = False
-            self.weighted_scans += 1
-            if self.mcl.needs_resampling():
-                self.mcl.resample()
+            self.deskewed_scans += 1
+        result = self.mcl.cycle(odom, ranges, angles)
         self.scans += 1
-        return self._result(stamp, "mcl", weighted, started, with_particles)
+        self.weighted_scans += result.weighted
+        self.searching_scans += result.searching
+        return self._result(
+            stamp, "mcl", result, started, with_particles, deskewed=motion is not None
+        )
 
     def odometry_update(self, stamp: float, odom: tuple[float, float, float]) -> PoseResult:
         """The lidar is down: follow odometry alone; the spread grows with the motion noise."""
         started = time.perf_counter()
-        self._predict_to(odom)
+        self.mcl.predict_to(odom)
         self.odometry_only += 1
-        return self._result(stamp, "odometry", False, started, False)
+        return self._result(stamp, "odometry", None, started, False)
 
     def _result(
-        self, stamp: float, source: str, weighted: bool, started: float, with_particles: bool
+        self,
+        stamp: float,
+        source: str,
+        cycle: CycleResult | None,
+        started: float,
+        with_particles: bool,
+        deskewed: bool = False,
     ) -> PoseResult:
-        est = self.mcl.estimate()
+        est = cycle.estimate if cycle is not None else self.mcl.estimate()
         self.last_compute_ms = (time.perf_counter() - started) * 1000.0
         return PoseResult(
             stamp=stamp,
@@ -322,12 +376,14 @@ class Localizer:
             yaw=est.yaw,
             covariance=tuple(est.covariance_6x6()),
             source=source,
-            weighted=weighted,
+            weighted=cycle is not None and cycle.weighted,
             compute_ms=self.last_compute_ms,
             n_particles=est.n_particles,
             ess=est.ess,
             particles=self.mcl.particles.copy() if with_particles else None,
             weights=self.mcl.weights.copy() if with_particles else None,
+            deskewed=deskewed,
+            log_w_avg=cycle.log_w_avg if cycle is not None else math.nan,
         )
 
     def status(self) -> dict[str, Any]:
@@ -336,6 +392,7 @@ class Localizer:
             "scans": self.scans,
             "weighted_scans": self.weighted_scans,
             "searching_scans": self.searching_scans,
+            "deskewed_scans": self.deskewed_scans,
             "odometry_only_updates": self.odometry_only,
             "initializations": self.initializations,
             "last_update_ms": round(self.last_compute_ms, 2),
