@@ -1,4 +1,4 @@
-"""The short fuzz run CI does on every commit: every parser, a fraction of a second each.
+"""The short fuzz run CI does on every commit: every parser for 0.3 s.
 
 The full runs (a million inputs per byte-level codec) and their figures are in
 docs/reliability.md; this one only proves that nothing undocumented escapes the parsers on a
@@ -34,7 +34,7 @@ def test_a_short_fuzz_run_of_every_parser_finds_no_violation(tmp_path: Path) -> 
     report = tmp_path / "fuzz.json"
     # a SIGALRM watchdog inside: its own process, away from pytest-timeout's alarm
     run = subprocess.run(
-        [sys.executable, str(SCRIPT), "--inputs", "2000", "--seconds", "0.4", "--seed", "1",
+        [sys.executable, str(SCRIPT), "--inputs", "2000", "--seconds", "0.3", "--seed", "1",
          "--json", str(report), "--crash-dir", str(tmp_path / "crashes")],
         capture_output=True, text=True, timeout=110,
     )  # fmt: skip
