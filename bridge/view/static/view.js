@@ -573,6 +573,13 @@ function replayPanel() {
   const r = S.replay;
   if (!r) return;
   $("play").textContent = r.paused ? "Play" : "Pause";
+  const sel = $("speed");
+  if (document.activeElement !== sel && r.speed !== null && Number(sel.value) !== r.speed) {
+    if (![...sel.options].some((o) => Number(o.value) === r.speed)) {
+      sel.add(new Option(`${r.speed}×`, String(r.speed)));
+    }
+    sel.value = String(r.speed);
+  }
   $("replaystate").textContent = `scan ${r.done} / ${r.total} · log ${fmt(r.log_s, 1)} s · ${r.speed}×` +
     (r.finished ? " · finished" : r.paused ? " · paused" : "");
 }
