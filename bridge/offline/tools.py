@@ -32,6 +32,7 @@ from bridge.offline.replay import (
     ReplayResult,
     replay_log,
 )
+from bridge.view.replay_view import replay_views
 from estimator.evaluation import (
     absolute_trajectory_error,
     interpolate_poses,
@@ -126,7 +127,12 @@ def _replay(config: BridgeConfig) -> int:
         f"initial pose {'global' if initial == 'global' else ','.join(f'{v:g}' for v in initial)}"
     )
     progress = None if r.quiet else Progress()
-    result = replay_log(log, grid, opts, progress)
+    # --view on a terminal: the page stays up after the last scan until Ctrl-C
+    views = replay_views(
+        config, grid, opts.laser_pose or log.laser_pose, print, linger=sys.stdin.isatty()
+    )
+    with views as on_scan:
+        result = replay_log(log, grid, opts, progress, on_scan=on_scan)
     _report_replay(result)
     if r.out is not None:
         write_poses_csv(r.out, result.track)
