@@ -109,6 +109,24 @@ def open_opencr(path: Path) -> tuple[sdk.PortHandler, sdk.PacketHandler]:
     return port, sdk.PacketHandler(2.0)
 
 
+def sdk_call(call, *args, patience_s: float = 1.0):  # type: ignore[no-untyped-def]
+    """An SDK request, asked again while its reply times out, for up to ``patience_s``.
+
+    The SDK waits about 34 ms for a reply (its USB latency timer allowance). On this 2-core
+    host shared by many jobs, the emulator process is sometimes not scheduled for 100-200 ms,
+    mostly just after it has streamed a lidar (the kernel's fair scheduler then lets the
+    others catch up), so a request that timed out is repeated, as the TurtleBot3 node and
+    drivers/dynamixel/client.py do. Every request used here is idempotent; what the tests
+    check is what the devices answer, not how fast.
+    """
+    deadline = time.monotonic() + patience_s
+    while True:
+        out = call(*args)
+        result = out[1] if call.__name__ == "ping" else out[0]
+        if result != sdk.COMM_RX_TIMEOUT or time.monotonic() > deadline:
+            return out
+
+
 def read_revolution(path: Path, timeout_s: float = 30.0) -> np.ndarray:
     """(360,) ranges in metres by ROS angle (degrees), from packets of any revolution."""
     codec = lds01.LDS01Codec(checksum="strict")
@@ -182,19 +200,14 @@ def test_every_robot_has_its_own_links_and_they_answer(fleet_process: FleetProce
     for name in POSES:
         port, packets = open_opencr(fleet_process.link_dir / name / "opencr")
         try:
-            # the SDK waits ~34 ms for a reply (its USB latency timer allowance); on a loaded
-            # 2-core host the emulator is sometimes not scheduled that soon, so a ping that
-            # timed out is asked again, as the TurtleBot3 node does
-            for _ in range(3):
-                model, result, _ = packets.ping(port, 200)
-                if result != sdk.COMM_RX_TIMEOUT:
-                    break
+            model, result, _ = sdk_call(packets.ping, port, 200)
         finally:
             port.closePort()
         assert (model, result) == (0x5000, sdk.COMM_SUCCESS), name
+        assert not (fleet_process.link_dir / name / "motors").exists()  # no --motors
+    for name in POSES:
         ranges = read_revolution(fleet_process.link_dir / name / "lidar")
         assert np.isfinite(ranges).all() and (ranges > 0).sum() > 100, name
-        assert not (fleet_process.link_dir / name / "motors").exists()  # no --motors
 
 
 def same_pose(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
@@ -211,16 +224,16 @@ def test_commanding_one_robot_moves_only_that_robot(fleet_process: FleetProcess)
         port, packets = open_opencr(fleet_process.link_dir / "tb3_3" / "opencr")
         try:
             # debug_mode keeps the ROS link up without a heartbeat; then 0.10 m/s ahead
-            assert packets.write1ByteTxRx(port, 200, 14, 1)[0] == sdk.COMM_SUCCESS
+            assert sdk_call(packets.write1ByteTxRx, port, 200, 14, 1)[0] == sdk.COMM_SUCCESS
             time.sleep(0.1)
-            assert packets.write4ByteTxRx(port, 200, 150, 10)[0] == sdk.COMM_SUCCESS
+            assert sdk_call(packets.write4ByteTxRx, port, 200, 150, 10)[0] == sdk.COMM_SUCCESS
             deadline = time.monotonic() + 30.0
             while math.dist(truth.poses(["tb3_3"])["tb3_3"][:2], POSES["tb3_3"][:2]) < 0.05:
                 assert time.monotonic() < deadline, "tb3_3 never moved"
                 time.sleep(0.05)
         finally:
-            packets.write4ByteTxRx(port, 200, 150, 0)
-            packets.write1ByteTxRx(port, 200, 14, 0)
+            sdk_call(packets.write4ByteTxRx, port, 200, 150, 0)
+            sdk_call(packets.write1ByteTxRx, port, 200, 14, 0)
             port.closePort()
         after = truth.poses(list(POSES))
     assert after["tb3_3"][0] > POSES["tb3_3"][0] + 0.05  # ahead along +x
