@@ -179,3 +179,16 @@ async def test_the_page_is_self_contained_and_the_map_is_a_png(hub: Any) -> None
         text = (static / name).read_text(encoding="utf-8")
         assert not re.search(r"https?://(?!\$\{)", text), name
         assert "@import" not in text and "fonts.g" not in text
+
+
+async def test_robots_come_and_go_with_their_liveliness_tokens(hub: Any) -> None:
+    h, _, url = hub
+    async with aiohttp.ClientSession() as session, session.ws_connect(url + "/ws") as ws:
+        await _read_until(ws, lambda m: m["t"] == "hello" and m["robots"] == ["tb3"], 5)
+        h.call(h.feed.robot, "fleet/tb3_2", True)  # a second bridge's NS/alive/bridge appeared
+        await _read_until(ws, lambda m: m["t"] == "robots" and len(m["robots"]) == 2, 5)
+        h.call(h.feed.push, "fleet/tb3_2", "pose", _pose(7))
+        pose = await _read_until(ws, lambda m: m["t"] == "pose", 5)
+        assert pose["ns"] == "fleet/tb3_2" and pose["d"]["seq"] == 7
+        h.call(h.feed.robot, "fleet/tb3_2", False)  # its token went away
+        await _read_until(ws, lambda m: m["t"] == "robots" and m["robots"] == ["tb3"], 5)
