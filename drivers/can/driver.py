@@ -99,12 +99,16 @@ class CanDriverCounters(SupervisionCounters):
 
 
 class _Receiver(can.Listener):
-    """The driver's listener on the Notifier: frames and reader errors, in the loop."""
+    """The driver's listener on one session's Notifier: frames and reader errors, in the loop.
+    Once the session is over (``active`` false) whatever its reader still hands over is dropped."""
 
     def __init__(self, driver: CanWheelDriver) -> None:
         self._driver = driver
+        self.active = True
 
     def on_message_received(self, msg: can.Message) -> None:
+        if not self.active:
+            return
         try:
             self._driver._on_message(msg)
         except Exception:  # our bug or a user callback's: count it, keep receiving
@@ -112,7 +116,8 @@ class _Receiver(can.Listener):
             log.exception("%s: handling a CAN frame failed", self._driver.name)
 
     def on_error(self, exc: Exception) -> None:
-        self._driver._lost = exc
+        if self.active:
+            self._driver._lost = exc
 
     def stop(self) -> None:
         pass
@@ -169,6 +174,7 @@ class CanWheelDriver(SupervisedDevice[can.BusABC]):
         self.ground_truth: GroundTruth | None = None
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
+        self._receiver: _Receiver | None = None
         self._lost: Exception | None = None
         self._send_failures = 0
 
@@ -209,7 +215,8 @@ class CanWheelDriver(SupervisedDevice[can.BusABC]):
         self.codec.resync()
         self.assembler.gap()
         loop = asyncio.get_running_loop()
-        self._notifier = can.Notifier(bus, [_Receiver(self)], timeout=NOTIFIER_POLL_S, loop=loop)
+        self._receiver = _Receiver(self)
+        self._notifier = can.Notifier(bus, [self._receiver], timeout=NOTIFIER_POLL_S, loop=loop)
 
     async def _session(self, bus: can.BusABC) -> None:
         loop = asyncio.get_running_loop()
@@ -233,11 +240,16 @@ class CanWheelDriver(SupervisedDevice[can.BusABC]):
         self._send_command()
 
     async def _close(self, bus: can.BusABC) -> None:
-        if self._notifier is not None:
-            self._notifier.stop(timeout=2 * NOTIFIER_POLL_S)  # joins its thread: one poll
-            self._notifier = None
+        if self._receiver is not None:
+            self._receiver.active = False
+        notifier, self._notifier = self._notifier, None
         self._bus = None
-        bus.shutdown()
+        try:
+            if notifier is not None:
+                # joins its reader thread (one poll), off the loop; the bus closes after it
+                await run_in_thread(notifier.stop, 10 * NOTIFIER_POLL_S)
+        finally:
+            bus.shutdown()
 
     def _on_stall(self) -> None:
         self.codec.resync()
