@@ -50,7 +50,7 @@ from firmware_sim.start_poses import (
     check_start_poses,
     spread_start_poses,
 )
-from firmware_sim.world import load_world
+from firmware_sim.world import GeometryWorld, load_world
 
 ROOT = Path(__file__).resolve().parents[1]
 # tb3_1 looks along +x at tb3_2, which faces it 1 m away; tb3_3 stands far off.
@@ -326,6 +326,7 @@ def _inside_arena(world: object, x: float, y: float) -> bool:
 @pytest.mark.parametrize("n", [2, 5, 12])
 def test_spread_start_poses_are_apart_free_and_deterministic(n: int) -> None:
     world = load_world("turtlebot3_world")
+    assert isinstance(world, GeometryWorld)
     footprints: list[Footprint] = [FOOTPRINTS["burger"], FOOTPRINTS["waffle"]] * (n // 2) + [
         FOOTPRINTS["burger"]
     ] * (n % 2)
