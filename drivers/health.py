@@ -88,9 +88,13 @@ class SilenceClock:
     """
 
     def __init__(
-        self, *, max_look_gap_s: float = MAX_LOOK_GAP_S, clock: Callable[[], float] = time.monotonic
+        self,
+        *,
+        max_look_gap_s: float | None = MAX_LOOK_GAP_S,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.max_look_gap_s = float(max_look_gap_s)
+        # None: no cap, the wall clock (for a consumer that has no cycle of its own)
+        self.max_look_gap_s = math.inf if max_look_gap_s is None else float(max_look_gap_s)
         self._clock = clock
         self._quiet = 0.0
         self._seen = clock()
@@ -124,7 +128,7 @@ class RateEstimator:
         *,
         window_s: float = RATE_WINDOW_S,
         stall_after_s: float = STALL_AFTER_S,
-        max_look_gap_s: float = MAX_LOOK_GAP_S,
+        max_look_gap_s: float | None = MAX_LOOK_GAP_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (stall_after_s > 0 and window_s > 0):

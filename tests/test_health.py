@@ -164,3 +164,16 @@ async def test_a_connected_but_silent_lidar_shows_rate_zero_and_stalled_within_1
     assert 0.45 <= noticed < 1.0, noticed
     assert status["connected"] and status["rate_hz"] == 0.0, status
     assert "stalled" in status["last_error"] and status["stalled_episodes"] == 1, status
+
+
+def test_without_a_look_cap_the_silence_is_the_wall_clocks() -> None:
+    """For a consumer with no cycle of its own (the service's pose rate)."""
+    clock = FakeClock()
+    rate = RateEstimator(max_look_gap_s=None, clock=clock)
+    rate.start()
+    for _ in range(10):
+        rate.tick()
+        clock.now += 0.2
+    assert rate.rate_hz() == pytest.approx(5.0, rel=0.3) and not rate.stalled()
+    clock.now += STALL_AFTER_S
+    assert rate.stalled() and rate.rate_hz() == 0.0

@@ -43,7 +43,7 @@ from bridge.service.localizer import (
 )
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
-from drivers.health import percentiles
+from drivers.health import RateEstimator, percentiles
 from drivers.lds01 import RANGE_MAX_M as LDS01_RANGE_MAX_M
 from drivers.lds01 import LDS01Driver
 from drivers.lds02 import RANGE_MAX_M as LDS02_RANGE_MAX_M
@@ -118,7 +118,9 @@ class BridgeService:
         self.listeners: list[Callable[[PoseEvent], None]] = []
         self.latencies_ms: deque[float] = deque(maxlen=3000)
         self.update_ms: deque[float] = deque(maxlen=3000)
-        self._pose_times: deque[float] = deque(maxlen=26)
+        # poses per second over 2 s, 0 after 0.5 s without one (drivers/health.py)
+        self._pose_rate = RateEstimator(max_look_gap_s=None)
+        self._pose_rate.start()
         self.last_pose: PoseResult | None = None
         self.poses_published = 0
         self.scans_dropped = 0
@@ -370,7 +372,7 @@ class BridgeService:
         if latency is not None:
             self.latencies_ms.append(latency)
         self.update_ms.append(result.compute_ms)
-        self._pose_times.append(time.monotonic())
+        self._pose_rate.tick()
         self.last_pose = result
         self.poses_published += 1
         if result.particles is not None and result.weights is not None:
@@ -412,10 +414,7 @@ class BridgeService:
     # -- health ---------------------------------------------------------------------------------------
 
     def pose_rate_hz(self) -> float:
-        t = self._pose_times
-        if len(t) < 2 or time.monotonic() - t[-1] > 2.0:
-            return 0.0
-        return (len(t) - 1) / (t[-1] - t[0]) if t[-1] > t[0] else 0.0
+        return self._pose_rate.rate_hz()
 
     def status(self) -> dict[str, Any]:
         last = self.last_pose
