@@ -440,3 +440,49 @@ def test_bad_fleet_arguments_are_usage_errors(
         main(args)
     assert exc.value.code == 2
     assert "usage: python -m firmware_sim" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_motors_and_can_per_robot_and_a_clean_stop(tmp_path: Path) -> None:
+    link_dir = tmp_path / "fleet"
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "firmware_sim", "--link-dir", str(link_dir),
+            "--robot-names", "alpha,beta", "--robot-models", "burger,waffle", "--motors",
+            "--can", "socketcand:127.0.0.1:0", "--seed", "5",
+        ],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        files = [
+            link_dir / n / d
+            for n in ("alpha", "beta")
+            for d in ("opencr", "lidar", "motors", "can")
+        ]
+        deadline = time.monotonic() + 60.0
+        while not all(p.exists() for p in files):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "links never appeared"
+            time.sleep(0.05)
+        ports = set()
+        for name, motor_model in (("alpha", 1060), ("beta", 1030)):  # XL430-W250 / XM430-W210
+            port, packets = open_opencr(link_dir / name / "motors")
+            try:
+                assert sdk_call(packets.ping, port, 1)[:2] == (motor_model, sdk.COMM_SUCCESS)
+            finally:
+                port.closePort()
+            spec = (link_dir / name / "can").read_text().strip()
+            host, port_number = spec.split(":")[1:3]
+            ports.add(int(port_number))
+            with socket.create_connection((host, int(port_number)), timeout=10) as s:
+                assert s.recv(64).startswith(b"< hi >")  # a socketcand server greets
+        assert len(ports) == 2  # one bus per robot
+        proc.terminate()
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert link_dir.exists() and not any(link_dir.iterdir())  # robot dirs and links gone
+    assert "alpha burger at" in out and "beta waffle at" in out
