@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -211,8 +212,8 @@ def test_lut_cache_is_written_reused_and_rebuilt_when_corrupt(
     first = make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path)
     assert isinstance(first, LutRayCaster)
     assert first.cache_path is not None and first.cache_path.parent == tmp_path
-    files = list(tmp_path.iterdir())
-    assert files == [first.cache_path]
+    files = sorted(tmp_path.iterdir())
+    assert files == [first.cache_path.with_suffix(".json"), first.cache_path]
     second = make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path)
     assert isinstance(second, LutRayCaster)
     np.testing.assert_array_equal(second._table, first._table)
@@ -220,13 +221,17 @@ def test_lut_cache_is_written_reused_and_rebuilt_when_corrupt(
     third = make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path)
     assert isinstance(third, LutRayCaster)
     np.testing.assert_array_equal(third._table, first._table)
-    with np.load(first.cache_path) as cached:
-        assert cached["table"].shape == first._table.shape
-        assert float(cached["accuracy"]) == first.accuracy
+    assert np.load(first.cache_path).shape == first._table.shape
+    info = json.loads(first.cache_path.with_suffix(".json").read_text())
+    assert info["accuracy"] == first.accuracy and info["accuracy_rays"] == 4000
+    # a table whose accuracy file is lost is rebuilt, not trusted
+    first.cache_path.with_suffix(".json").unlink()
+    fourth = make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path)
+    assert isinstance(fourth, LutRayCaster) and not fourth.from_cache
     # a different map, range or flag gets its own file
     make_ray_caster(room, 0.9, "lut", cache_dir=tmp_path)
     make_ray_caster(room, 1.0, "lut", cache_dir=tmp_path, unknown_is_obstacle=False)
-    assert len(list(tmp_path.iterdir())) == 3
+    assert len(list(tmp_path.glob("*.npy"))) == 3
 
 
 def test_lut_without_cache_writes_nothing(room: OccupancyGrid, tmp_path: Path) -> None:
@@ -389,9 +394,12 @@ def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
         },
     )
     method, kw = choose_ray_caster(big, 3.5)
-    assert (method, kw["subdivisions"], kw["theta_bins"]) == ("lut", 1, 512)
-    # the same map in 64 MiB: 128 bins would take 68 MB with the pick's tables, so 64
-    assert choose_ray_caster(big, 3.5, 64 * 2**20)[1]["theta_bins"] == 64
+    # 226 MB with the pick: past PICK_MAX_BYTES, so without it
+    assert (method, kw["subdivisions"], kw["theta_bins"], kw["pick"]) == ("lut", 1, 512, False)
+    assert choose_ray_caster(big, 3.5, pick=True)[1]["theta_bins"] == 512
+    # the same map in 64 MiB: 128 bins (58 MB); forcing the pick there costs the next halving
+    assert choose_ray_caster(big, 3.5, 64 * 2**20)[1]["theta_bins"] == 128
+    assert choose_ray_caster(big, 3.5, 64 * 2**20, pick=True)[1]["theta_bins"] == 64
     small = choose_ray_caster(tb3, 3.5, 8 * 2**20)[1]
     assert (small["subdivisions"], small["theta_bins"]) == (1, 256)
     assert choose_ray_caster(tb3, 3.5, 2**20) == ("march", {})
@@ -405,7 +413,7 @@ def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
 def test_auto_table_cache_round_trip(room: OccupancyGrid, tmp_path: Path) -> None:
     first = make_ray_caster(room, 1.0, "auto", cache_dir=tmp_path)
     assert isinstance(first, LutRayCaster) and not first.from_cache
-    assert first.cache_path is not None and first.cache_path.suffix == ".npz"
+    assert first.cache_path is not None and first.cache_path.suffix == ".npy"
     second = make_ray_caster(room, 1.0, "auto", cache_dir=tmp_path)
     assert isinstance(second, LutRayCaster) and second.from_cache
     np.testing.assert_array_equal(second._table, first._table)

@@ -19,7 +19,8 @@ Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors
   across the ray. Its ``accuracy`` (share of a fixed-seed sample of rays within one cell of
   the exact traversal) is measured at build and cached with it.
 - ``"auto"``: ``choose_ray_caster`` picks the most accurate table layout that fits the memory
-  budget (256 MiB by default) and a build of at most MAX_BUILD_RAYS rays, else "march".
+  budget (256 MiB by default) and a build of at most MAX_BUILD_RAYS rays, with the pick
+  (pick.py) when the table stays small enough for the CPU caches, else "march".
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ __all__ = [
     "AUTO_LAYOUTS",
     "DEFAULT_MEMORY_BUDGET",
     "MAX_BUILD_RAYS",
+    "PICK_MAX_BYTES",
     "ExactRayCaster",
     "LutRayCaster",
     "MarchRayCaster",
@@ -67,6 +69,10 @@ AUTO_LAYOUTS = ((2, 1024), (2, 512), (1, 512), (1, 256), (1, 128), (1, 64))
 # casts 153 M (docs/estimator-maps-sensors.md has its build times); 250 M admits a floor of
 # ~480 000 free cells at 512 bins, beyond which the bins halve.
 MAX_BUILD_RAYS = 250_000_000
+# The pick reads up to nine table rows per pose instead of one: beyond what the CPU caches
+# hold, those reads miss (the 1000 × 1000 office, 226 MiB: 3.3 against 23 M rays/s without
+# it, same run); within it the pick costs nothing measurable (TurtleBot3 World, 51 MiB).
+PICK_MAX_BYTES = 64 * 2**20
 
 
 def choose_ray_caster(
@@ -75,27 +81,33 @@ def choose_ray_caster(
     memory_budget_bytes: int = DEFAULT_MEMORY_BUDGET,
     *,
     unknown_is_obstacle: bool = True,
+    pick: bool | None = None,
 ) -> tuple[str, dict[str, Any]]:
     """The "auto" rule: (method, keywords) for make_ray_caster.
 
     The first layout of AUTO_LAYOUTS — (s, B): s × s sub-cells per free cell, B θ bins — whose
     table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for, the sub-cell index
-    and the pick's tables) and whose build casts at most MAX_BUILD_RAYS rays (free cells · s² ·
-    B) gives a "lut" with those settings and ``pick=True`` (pick.py: read the sample closest
-    across the ray among the cell's and its neighbours'); when none fits, "march" (exact, no
-    table, ~100× slower). TurtleBot3 World (7 939 free cells) gets (2, 1024); a building
-    floor of 300 000-500 000 free cells at 5 cm gets (1, 512) or (1, 256) in 256 MiB.
+    and, with the pick, its tables) and whose build casts at most MAX_BUILD_RAYS rays (free
+    cells · s² · B) gives a "lut" with those settings; if none fits, "march" (exact, no table,
+    ~50× slower). pick=None uses the pick (pick.py: read the sample closest across the ray
+    among the cell's and its neighbours') when that table stays within PICK_MAX_BYTES.
+    TurtleBot3 World (7 939 free cells) gets (2, 1024) with the pick (58 MB); a building floor
+    of 300 000-480 000 free cells at 5 cm gets (1, 512) without it (160-230 MB in 256 MiB).
     """
     free = int((~blocked_mask(grid, unknown_is_obstacle)[1:-1, 1:-1]).sum())
     bits = entry_bits_for(grid, max_range)
     for s, bins in AUTO_LAYOUTS:
-        size = lut_bytes(free, grid.data.shape, s, bins, bits, pick=True)
-        if size <= memory_budget_bytes and free * s * s * bins <= MAX_BUILD_RAYS:
+        if free * s * s * bins > MAX_BUILD_RAYS:
+            continue
+        with_pick = lut_bytes(free, grid.data.shape, s, bins, bits, pick=True)
+        use_pick = with_pick <= PICK_MAX_BYTES if pick is None else pick
+        size = with_pick if use_pick else lut_bytes(free, grid.data.shape, s, bins, bits)
+        if size <= memory_budget_bytes:
             return "lut", {
                 "subdivisions": s,
                 "theta_bins": bins,
                 "entry_bits": bits,
-                "pick": True,
+                "pick": use_pick,
                 "max_bytes": memory_budget_bytes,
             }
     return "march", {}
@@ -114,7 +126,8 @@ def make_ray_caster(
 
     kw: unknown_is_obstacle (all methods); theta_bins, subdivisions, max_bytes, entry_bits,
     pick, cache_dir, use_cache ("lut"; "auto" passes cache_dir and use_cache on to its table).
-    memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB).
+    memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB); so is
+    pick=None (a bool forces the pick on or off in "auto", see choose_ray_caster).
     """
     if method == "auto":
         chosen, settings = choose_ray_caster(
@@ -122,6 +135,7 @@ def make_ray_caster(
             max_range,
             memory_budget_bytes,
             unknown_is_obstacle=kw.get("unknown_is_obstacle", True),
+            pick=kw.pop("pick", None),
         )
         if chosen == "lut":
             return LutRayCaster(grid, max_range, **{**kw, **settings})

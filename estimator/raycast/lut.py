@@ -5,6 +5,7 @@ The idea: docs/estimator-models.md §3.3.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import tempfile
@@ -34,6 +35,19 @@ def default_cache_dir() -> Path:
         return Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "tb3-bridge" / "raycast"
+
+
+def _write_atomic(path: Path, write: Any) -> None:
+    """write(file) into a temporary file beside path, then rename it over path."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def entry_bits_for(grid: OccupancyGrid, max_range: float) -> int:
@@ -135,9 +149,9 @@ class LutRayCaster(RayCaster):
         # Table ranges run two cells past max_range so the along-ray correction sees the far end.
         self._table_max = self.max_range + 2.0 * grid.resolution
         self._quantum = self._table_max / float(np.iinfo(self._dtype).max)
-        if pick:
-            self._setup_pick(rows, cols)
         t0 = time.perf_counter()
+        if pick:
+            self._setup_pick(rows, cols, cache_dir if use_cache else None, use_cache)
         self.cache_path: Path | None = None
         self.from_cache = False
         self._table, self.accuracy = self._load_or_build(cache_dir, use_cache)
@@ -160,7 +174,7 @@ class LutRayCaster(RayCaster):
         d = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         name = (
             f"lut-v{_LUT_VERSION}-{self.grid.digest[:20]}-b{self.theta_bins}-s{self.subdivisions}"
-            f"-e{self.entry_bits}-p{PICK_CLASSES if self.pick else 0}-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npz"
+            f"-e{self.entry_bits}-p{PICK_CLASSES if self.pick else 0}-r{self.max_range:.4f}-u{int(self.unknown_is_obstacle)}.npy"
         )
         return d / name
 
@@ -169,14 +183,14 @@ class LutRayCaster(RayCaster):
         path = self._cache_file(cache_dir) if use_cache else None
         if path is not None and path.is_file():
             try:
-                with np.load(path, allow_pickle=False) as z:
-                    table, accuracy = z["table"], float(z["accuracy"])
+                table = np.load(path, allow_pickle=False)
+                accuracy = float(json.loads(path.with_suffix(".json").read_text())["accuracy"])
                 if table.shape == shape and table.dtype == self._dtype and 0 <= accuracy <= 1:
                     self.cache_path = path
                     self.from_cache = True
                     return table, accuracy
-            except (OSError, ValueError, KeyError, EOFError):
-                pass  # a corrupt or foreign cache file is rebuilt and replaced
+            except (OSError, ValueError, KeyError, TypeError, EOFError):
+                pass  # a corrupt, foreign or half-written cache entry is rebuilt and replaced
         self._table = table = self._build()
         self._flat = table.ravel()
         accuracy = self._measure_accuracy()
@@ -198,6 +212,10 @@ class LutRayCaster(RayCaster):
         cells = (self._rows + 1 + reach) * width + (self._cols + 1 + reach)
         n_sub = s * s
         table = np.zeros((cells.size * n_sub + 1, b), dtype=self._dtype)
+        # bins are filled into a bin-major block and written as whole row chunks: writing the
+        # row-major table one column (bin) at a time would touch every cache line per bin
+        block = min(b, 64)
+        chunk = np.empty((block, cells.size * n_sub), dtype=self._dtype)
         for k in range(b):
             theta = k * (2.0 * math.pi / b)
             for c in range(n_sub):
@@ -206,7 +224,9 @@ class LutRayCaster(RayCaster):
                 # step n (1-based) → its entry distance; N + 1 (nothing hit) → the table's end
                 t = np.concatenate([[0.0], pattern[2], [max_t]]) * res
                 levels = np.rint(t / self._quantum).astype(self._dtype)
-                table[c : cells.size * n_sub : n_sub, k] = levels.take(steps)
+                chunk[k % block, c::n_sub] = levels.take(steps)
+            if k % block == block - 1:
+                table[:-1, k - block + 1 : k + 1] = chunk.T
         return table
 
     def _measure_accuracy(self) -> float:
@@ -220,18 +240,20 @@ class LutRayCaster(RayCaster):
         return float(np.mean(np.abs(self.cast(x, y, th) - exact) <= self.grid.resolution))
 
     def _save(self, path: Path, table: np.ndarray, accuracy: float) -> None:
-        tmp = None
+        """table → NAME.npy, its accuracy figure → NAME.json (the .npy loads at disk speed)."""
+        info = {
+            "accuracy": accuracy,
+            "accuracy_rays": ACCURACY_RAYS,
+            "parameters": self.parameters(),
+        }
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, table=table, accuracy=np.float64(accuracy))
-            os.replace(tmp, path)
+            # the figure first: a table without its .json is rebuilt, never trusted
+            _write_atomic(path.with_suffix(".json"), lambda fh: fh.write(json.dumps(info).encode()))
+            _write_atomic(path, lambda fh: np.save(fh, table, allow_pickle=False))
             self.cache_path = path
         except OSError:
-            # no writable cache: the table still works and is rebuilt next time
-            if tmp is not None and os.path.exists(tmp):
-                os.unlink(tmp)
+            pass  # no writable cache: the table still works and is rebuilt next time
 
     def _cell(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Table row of each padded-grid point (u, v in cells) and its offset (m) from the sub-cell centre."""
@@ -304,14 +326,16 @@ class LutRayCaster(RayCaster):
 
     # -- the pick (pick.py): read the candidate sample closest across the ray ------------------
 
-    def _setup_pick(self, rows: np.ndarray, cols: np.ndarray) -> None:
+    def _setup_pick(
+        self, rows: np.ndarray, cols: np.ndarray, cache_dir: Any, use_cache: bool
+    ) -> None:
         s, b, res = self.subdivisions, self.theta_bins, self.grid.resolution
         hp, wp = self._blocked.shape
         cell_row = np.full((hp, wp), -1, dtype=np.int64)
         cell_row[rows + 1, cols + 1] = np.arange(rows.size) * (s * s)
         self._cell_row = cell_row.ravel()
         self._nb_offsets = np.array([dj * wp + di for di, dj in NEIGHBOURS], dtype=np.int64)
-        self._pick = pick_table(s, b).ravel()
+        self._pick = self._load_pick(cache_dir, use_cache).ravel()
         # slide of each candidate's sample along the bin heading, metres from the cell corner
         theta = np.arange(b) * (2.0 * math.pi / b)
         cand = candidate_offsets(s)
@@ -320,6 +344,28 @@ class LutRayCaster(RayCaster):
         ) * res
         self._slide_flat = self._slide.ravel()
         self._pick_nbytes = int(self._pick.nbytes + self._cell_row.nbytes + self._slide.nbytes)
+
+    def _load_pick(self, cache_dir: Any, use_cache: bool) -> np.ndarray:
+        """pick_table(s, B), kept beside the tables: it takes 0.5-2 s to compute, not 20 ms to load."""
+        s, b = self.subdivisions, self.theta_bins
+        shape = (256, PICK_CLASSES**2, b)
+        d = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        path = d / f"pick-v1-s{s}-b{b}-q{PICK_CLASSES}.npy"
+        if use_cache and path.is_file():
+            try:
+                table = np.load(path, allow_pickle=False)
+                if table.shape == shape and table.dtype == np.uint8:
+                    return table
+            except (OSError, ValueError, EOFError):
+                pass  # rebuilt below
+        table = pick_table(s, b)
+        if use_cache:
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+                _write_atomic(path, lambda fh: np.save(fh, table, allow_pickle=False))
+            except OSError:
+                pass  # computed again next time
+        return table
 
     def _pick_block(
         self, u: np.ndarray, v: np.ndarray, phi: np.ndarray, angles: np.ndarray
