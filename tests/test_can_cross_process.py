@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import pytest
+from waiting import wait_for
 
 from drivers.can.driver import CanWheelDriver
 
@@ -51,14 +52,6 @@ async def emulator(port: int = 0) -> AsyncIterator[tuple[asyncio.subprocess.Proc
                 await proc.wait()
 
 
-async def until(predicate, timeout: float = 10.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
-
-
 async def drive(driver: CanWheelDriver, v: float, w: float, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -70,8 +63,9 @@ async def stop_and_settle(driver: CanWheelDriver) -> None:
     driver.set_velocity(0.0, 0.0)
     await asyncio.sleep(0.4)
     truth_at = driver.ground_truth.stamp if driver.ground_truth else 0.0
-    await until(
+    await wait_for(
         lambda: driver.ground_truth is not None and driver.ground_truth.stamp > truth_at + 0.15,
+        timeout=10,
         what="fresh ground truth",
     )
 
@@ -83,8 +77,10 @@ async def test_commands_move_the_emulated_robot_and_odometry_matches_its_true_po
         driver = CanWheelDriver(spec)
         task = asyncio.create_task(driver.run())
         try:
-            await until(
-                lambda: driver.ready and driver.ground_truth is not None, what="encoders up"
+            await wait_for(
+                lambda: driver.ready and driver.ground_truth is not None,
+                timeout=10,
+                what="encoders up",
             )
             for v, w, seconds in (
                 (0.15, 0.0, 1.0),
@@ -109,8 +105,10 @@ async def test_commands_move_the_emulated_robot_and_odometry_matches_its_true_po
             # the emulator stops cleanly on SIGTERM; the driver notices its server is gone
             proc.send_signal(signal.SIGTERM)
             assert await asyncio.wait_for(proc.wait(), 15) == 0
-            await until(
-                lambda: not driver.connected and driver.counters.losses >= 1, what="bus lost"
+            await wait_for(
+                lambda: not driver.connected and driver.counters.losses >= 1,
+                timeout=10,
+                what="bus lost",
             )
         finally:
             await driver.stop()
@@ -125,18 +123,18 @@ async def test_emulator_restart_on_the_same_port_is_survived_without_an_odometry
         driver = CanWheelDriver(spec)
         task = asyncio.create_task(driver.run())
         try:
-            await until(lambda: driver.ready, what="encoders up")
+            await wait_for(lambda: driver.ready, timeout=10, what="encoders up")
             await drive(driver, 0.15, 0.5, 1.0)
             await stop_and_settle(driver)
-            before = (driver.latest.odometry if driver.latest else None)
+            before = driver.latest.odometry if driver.latest else None
             proc.send_signal(signal.SIGTERM)
             await asyncio.wait_for(proc.wait(), 15)
-            await until(lambda: not driver.ready, what="encoders down")
+            await wait_for(lambda: not driver.ready, timeout=10, what="encoders down")
             async with emulator(port):  # the same server address, a freshly booted robot
-                await until(lambda: driver.ready, timeout=20, what="reconnected")
+                await wait_for(lambda: driver.ready, timeout=20, what="reconnected")
                 n = driver.counters.samples
-                await until(lambda: driver.counters.samples > n + 5, what="samples")
-                after = (driver.latest.odometry if driver.latest else None)
+                await wait_for(lambda: driver.counters.samples > n + 5, timeout=10, what="samples")
+                after = driver.latest.odometry if driver.latest else None
                 assert before is not None and after is not None
                 # new motors, new tick offsets: re-based, not integrated as a huge move
                 assert driver.assembler.counters.tick_rebases == 1

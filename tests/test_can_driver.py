@@ -10,11 +10,12 @@ import asyncio
 import math
 import time
 import uuid
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import can
 import pytest
+from waiting import wait_for
 
 from drivers.can.driver import CAN_ERR_BUSOFF, CanWheelDriver
 from drivers.can.profile import CanCodec
@@ -49,14 +50,6 @@ async def rig(
         await sim.close()
 
 
-async def until(predicate: Callable[[], bool], timeout: float = 5.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what or predicate}")
-        await asyncio.sleep(0.01)
-
-
 async def drive(driver: CanWheelDriver, v: float, w: float, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -69,7 +62,7 @@ async def settle(driver: CanWheelDriver, robot: SimRobot) -> None:
     driver.set_velocity(0.0, 0.0)
     await asyncio.sleep(0.3)
     n = driver.counters.samples
-    await until(lambda: driver.counters.samples >= n + 3, what="fresh encoder samples")
+    await wait_for(lambda: driver.counters.samples >= n + 3, what="fresh encoder samples")
 
 
 def assert_odometry_matches(odom: OdometrySample | None, robot: SimRobot, start=START) -> None:
@@ -90,7 +83,7 @@ def assert_odometry_matches(odom: OdometrySample | None, robot: SimRobot, start=
 @pytest.mark.timeout(30)
 async def test_velocity_commands_move_the_robot_and_odometry_follows() -> None:
     async with rig() as (robot, sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.15, 0.6, 1.5)
         await drive(driver, 0.1, -1.0, 1.0)
         await settle(driver, robot)
@@ -114,7 +107,7 @@ async def test_velocity_commands_move_the_robot_and_odometry_follows() -> None:
 @pytest.mark.timeout(30)
 async def test_commands_are_clamped_and_stop_after_the_deadman() -> None:
     async with rig() as (robot, _sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         driver.set_velocity(5.0, 10.0)
         assert driver.status()["command"] == (BURGER.max_linear_m_s, BURGER.max_angular_rad_s)
         with pytest.raises(ValueError):
@@ -187,7 +180,7 @@ async def test_emulator_heartbeat_watchdog_and_bad_host_frames() -> None:
 async def test_dropped_corrupt_repeated_and_short_frames_are_counted_and_dropped() -> None:
     faults = CanFaults(drop_every=7, corrupt_every=11, repeat_every=13, bad_dlc_every=17)
     async with rig(faults=faults) as (robot, _sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.12, 0.8, 2.0)
         await settle(driver, robot)
         c = driver.status()["counters"]
@@ -206,7 +199,7 @@ async def test_dropped_corrupt_repeated_and_short_frames_are_counted_and_dropped
 async def test_a_gap_shorter_than_the_deadman_keeps_the_source_ready() -> None:
     """15 missed 20 ms periods (a loaded machine, a busy bus) are not a fault: commands go on."""
     async with rig() as (_robot, sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         sim.silent = True
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
@@ -214,7 +207,7 @@ async def test_a_gap_shorter_than_the_deadman_keeps_the_source_ready() -> None:
             await asyncio.sleep(0.01)
         sim.silent = False
         n = driver.counters.samples
-        await until(lambda: driver.counters.samples > n + 5, what="samples again")
+        await wait_for(lambda: driver.counters.samples > n + 5, what="samples again")
         c = driver.status()["counters"]
         assert c["stalls"] == 0 and c["connects"] == 1 and driver.ready, c
 
@@ -222,10 +215,10 @@ async def test_a_gap_shorter_than_the_deadman_keeps_the_source_ready() -> None:
 @pytest.mark.timeout(30)
 async def test_a_stalled_bus_is_reported_and_recovers() -> None:
     async with rig() as (robot, sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         sim.silent = True
         silent_at = time.monotonic()
-        await until(lambda: driver.status()["stalled"], timeout=3, what="stalled")
+        await wait_for(lambda: driver.status()["stalled"], timeout=3, what="stalled")
         status = driver.status()
         # stalled 0.5 s after the last pair (drivers/health.py; it came up to a 20 ms period
         # before the silence began), shown within 1 s, with rate 0
@@ -233,7 +226,7 @@ async def test_a_stalled_bus_is_reported_and_recovers() -> None:
         assert status["connected"] and not status["ready"] and status["rate_hz"] == 0
         assert "stalled" in status["last_error"] and status["counters"]["stalls"] == 1
         sim.silent = False
-        await until(lambda: driver.ready, what="encoders back")
+        await wait_for(lambda: driver.ready, what="encoders back")
         assert driver.counters.recoveries == 1 and driver.assembler.counters.tick_rebases == 0
         assert driver.counters.connects == 1  # 1 s of silence: no reconnection
         await drive(driver, 0.1, 0.0, 0.5)
@@ -245,7 +238,7 @@ async def test_a_stalled_bus_is_reported_and_recovers() -> None:
 async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
     spec = virtual_spec()
     async with rig(spec) as (robot, _sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         other = can.Bus(interface="virtual", channel=spec.split(":", 1)[1])
         try:
             before = driver.counters.samples
@@ -260,10 +253,10 @@ async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
                 ),  # not bus-off
             ):
                 other.send(msg)
-            await until(lambda: driver.counters.error_frames == 1, what="the error frame")
+            await wait_for(lambda: driver.counters.error_frames == 1, what="the error frame")
             c = driver.status()["counters"]
             assert c["dlc_errors"] >= 1 and c["crc_errors"] >= 1 and c["unknown_ids"] >= 2
-            await until(lambda: driver.counters.samples > before + 10, what="samples to go on")
+            await wait_for(lambda: driver.counters.samples > before + 10, what="samples to go on")
             assert driver.counters.connects == 1 and driver.ready
         finally:
             other.shutdown()
@@ -273,13 +266,13 @@ async def test_garbage_and_error_frames_from_another_node_do_no_harm() -> None:
 async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
     spec = virtual_spec()
     async with rig(spec) as (_robot, _sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         other = can.Bus(interface="virtual", channel=spec.split(":", 1)[1])
         try:
             other.send(
                 can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8))
             )
-            await until(lambda: driver.counters.connects == 2 and driver.ready, what="reopened")
+            await wait_for(lambda: driver.counters.connects == 2 and driver.ready, what="reopened")
             assert driver.counters.bus_off == 1 and driver.counters.losses == 1
         finally:
             other.shutdown()
@@ -291,7 +284,7 @@ async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
 
         assert driver._bus is not None
         driver._bus.send = broken_send  # type: ignore[method-assign]
-        await until(
+        await wait_for(
             lambda: driver.counters.connects == 3 and driver.ready, what="reopened again"
         )
         assert driver.counters.send_errors >= 5
@@ -300,17 +293,17 @@ async def test_bus_off_and_failing_sends_reopen_the_bus() -> None:
 @pytest.mark.timeout(40)
 async def test_socketcand_server_going_away_and_coming_back() -> None:
     async with rig("socketcand:127.0.0.1:0") as (robot, sim, driver):
-        await until(lambda: driver.ready, what="encoders up")
+        await wait_for(lambda: driver.ready, what="encoders up")
         await drive(driver, 0.12, 0.5, 1.0)
         await settle(driver, robot)
         sim.unplug()  # the server closes every connection and stops listening
-        await until(lambda: not driver.status()["bus_open"], timeout=5, what="the bus to drop")
+        await wait_for(lambda: not driver.status()["bus_open"], timeout=5, what="the bus to drop")
         await asyncio.sleep(0.5)
         status = driver.status()
         assert status["state"] in ("disconnected", "connecting") and not status["connected"]
         assert status["counters"]["losses"] + status["counters"]["silences"] >= 1
         sim.plug()
-        await until(lambda: driver.ready, timeout=10, what="reconnection")
+        await wait_for(lambda: driver.ready, timeout=10, what="reconnection")
         assert driver.counters.connects >= 2 and driver.status()["reconnects"] >= 1
         await drive(driver, 0.12, -0.5, 1.0)
         await settle(driver, robot)
@@ -344,9 +337,9 @@ async def test_no_server_means_backoff_not_a_crash_and_stop_is_prompt() -> None:
 @pytest.mark.timeout(30)
 async def test_torque_off_holds_the_wheels() -> None:
     async with rig() as (robot, _sim, driver):
-        await until(lambda: driver.ready and driver.robot_status is not None, what="status")
+        await wait_for(lambda: driver.ready and driver.robot_status is not None, what="status")
         await driver.set_torque(False)
-        await until(
+        await wait_for(
             lambda: driver.robot_status is not None and not driver.robot_status.torque_enabled,
             what="torque off",
         )
@@ -367,14 +360,14 @@ async def test_emulated_robot_offers_can_encoders_and_can_be_unplugged() -> None
         driver = CanWheelDriver(spec)
         task = asyncio.create_task(driver.run())
         try:
-            await until(lambda: driver.ready, what="encoders up")
+            await wait_for(lambda: driver.ready, what="encoders up")
             await drive(driver, 0.1, 0.3, 1.0)
             await settle(driver, emu.robot)
             assert_odometry_matches((driver.latest.odometry if driver.latest else None), emu.robot)
             emu.unplug("can")
-            await until(lambda: not driver.ready, what="encoders down")
+            await wait_for(lambda: not driver.ready, what="encoders down")
             emu.plug("can")
-            await until(lambda: driver.ready, what="encoders back")
+            await wait_for(lambda: driver.ready, what="encoders back")
         finally:
             await driver.stop()
             await asyncio.wait_for(task, 10)

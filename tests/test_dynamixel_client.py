@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from drivers.dynamixel import protocol as dxl
 from drivers.dynamixel.client import DynamixelClient, PingInfo, packet_timeout_s
@@ -136,13 +137,6 @@ async def client(servo: MiniServo) -> AsyncIterator[DynamixelClient]:
     await c.close()
 
 
-async def wait_until(condition: Callable[[], bool], timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached"
-        await asyncio.sleep(0.005)
-
-
 def test_timeout_is_the_sdk_formula() -> None:
     # docs/protocols/dynamixel.md §10: a 172-byte read at 1 Mbps ~35.8 ms, a write ~34.1 ms.
     assert packet_timeout_s(172 + 11, 1_000_000) == pytest.approx(0.03583)
@@ -261,7 +255,7 @@ async def test_stale_bytes_are_flushed_before_a_request(
     stale = dxl.encode_status(1, 0, b"\xde\xad\xbe\xef")
     before = client.link.counters.bytes_in
     servo.pty.write(stale)
-    await wait_until(lambda: client.link.counters.bytes_in >= before + len(stale))
+    await wait_for(lambda: client.link.counters.bytes_in >= before + len(stale))
     servo.tables[1][0:4] = b"\x01\x02\x03\x04"
     assert await client.read(1, 0, 4) == b"\x01\x02\x03\x04"
     assert client.counters.stale_bytes == len(stale)
@@ -333,7 +327,7 @@ async def test_unplugged_device_surfaces_as_port_closed(servo: MiniServo) -> Non
     try:
         assert await c.ping(1) == PingInfo(MODEL, FIRMWARE)
         servo.pty.unplug()
-        await wait_until(lambda: not c.link.is_open)
+        await wait_for(lambda: not c.link.is_open)
         with pytest.raises(PortClosedError):
             await c.ping(1)
     finally:

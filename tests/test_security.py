@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from waiting import wait_for_sync
 
 from bridge.config import ZenohSettings
 from bridge.net.security import endpoint_is_local, exposure, exposure_warning
@@ -160,14 +161,6 @@ class _Watcher:
             sub.undeclare()
 
 
-def _wait(predicate: object, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
-
-
 def _wait_listening(sim: _Sim, endpoint: str, timeout: float = 60.0) -> None:
     """Until the sim's Zenoh session accepts TCP connections on the endpoint's port."""
     port = int(endpoint.rsplit(":", 1)[1])
@@ -177,7 +170,7 @@ def _wait_listening(sim: _Sim, endpoint: str, timeout: float = 60.0) -> None:
         with socket.socket() as s:
             return s.connect_ex(("127.0.0.1", port)) == 0
 
-    _wait(listening, timeout, f"the sim to listen on {endpoint}")
+    wait_for_sync(listening, timeout, f"the sim to listen on {endpoint}")
 
 
 def _client(config_file: Path, endpoint: str) -> zenoh.Session:
@@ -202,12 +195,16 @@ def _check_access(sim: _Sim, endpoint: str, operator: Path, viewer: Path | None)
     if viewer is not None:
         with _client(viewer, endpoint) as session:
             watch = _Watcher(session)
-            _wait(lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses for the viewer")
+            wait_for_sync(
+                lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses for the viewer"
+            )
             assert watch.turned_while_commanding() < 0.02, "a viewer moved the robot"
             watch.close()
     with _client(operator, endpoint) as session:
         watch = _Watcher(session)
-        _wait(lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses for the operator")
+        wait_for_sync(
+            lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses for the operator"
+        )
         assert watch.turned_while_commanding() > 0.5, "the operator could not turn the robot"
         watch.close()
     assert sim.proc.poll() is None, "".join(sim.stderr[-20:])
@@ -288,9 +285,11 @@ def test_cmd_vel_off_refuses_every_motion_command(tmp_path: Path) -> None:
                 "tb3/status", lambda s: status.append(json.loads(s.payload.to_bytes()))
             )
             watch = _Watcher(session)
-            _wait(lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses")
+            wait_for_sync(lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses")
             assert watch.turned_while_commanding() < 0.02
-            _wait(lambda: bool(status) and _disabled(status[-1]) >= 10, 5, "refusals counted")
+            wait_for_sync(
+                lambda: bool(status) and _disabled(status[-1]) >= 10, 5, "refusals counted"
+            )
             watch.close()
             sub.undeclare()
     finally:
