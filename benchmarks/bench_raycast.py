@@ -8,7 +8,8 @@ office floor at 5 cm generated here (``office:SEED:SIZE`` for others); ``aces`` 
 building map made from the shipped log by ``tb3-bridge map-from-log`` (built once into the
 ray-casting cache folder, then reused); or a MAP.yaml path.
 
-Rays are cast the way the beam model casts them: M poses at uniformly random points of
+Rays are cast the way the beam model casts them (casters timed in turns, one call each per
+round, medians of the rounds): M poses at uniformly random points of
 free cells × B beams evenly spaced over 360°. Build times are measured without the disk
 cache (a fresh build) and with it (a second construction loads the cached table).
 The error columns compare each method with ``raycast_reference`` on 20 000 random rays.
@@ -139,6 +140,7 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
         "| 100.0 % | 100.0 % |   0.00 |"
     )
     print(rows[-1], flush=True)
+    built = []
     for label, method, kw in variants(args, cache) + extra:
         t0 = time.perf_counter()
         # the cache folder is new for this run: a table's first construction builds it
@@ -155,7 +157,18 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
             label += ", pick" if caster.pick else ""
         elif method == "auto":
             label += f": {caster.method}"
-        t = median_time(lambda c=caster: c.cast_poses(poses, angles), args.repeats)
+        built.append((label, caster, build, cached))
+        print(f"  built {label} in {build:.1f} s", flush=True)
+    # timed in turns (one call of each caster per round), so a load change on this shared
+    # machine hits every method alike; the median of the rounds per caster
+    times: list[list[float]] = [[] for _ in built]
+    for _ in range(args.repeats):
+        for n, (_, caster, _, _) in enumerate(built):
+            t0 = time.perf_counter()
+            caster.cast_poses(poses, angles)
+            times[n].append(time.perf_counter() - t0)
+    for (label, caster, build, cached), ts in zip(built, times, strict=True):
+        t = float(np.median(ts))
         rows.append(
             f"| {label_map} | {label} | {build:.3f} | {cached} | {caster.nbytes / 2**20:.1f} | {n_rays / t / 1e6:7.3f} "
             f"| {1e3 * t:8.2f} | {error_stats(grid, caster, args.max_range, np.random.default_rng(1))} |"
