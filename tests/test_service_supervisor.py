@@ -148,3 +148,21 @@ async def test_wait_returns_on_the_stop_request_and_finish_cancels_the_late() ->
         await group.finish([slow], timeout_s=0.05)
         assert slow.cancelled()
     assert group.failures == []
+
+
+async def test_a_bug_is_logged_with_its_traceback_an_expected_failure_without(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    class WrongDevice(Exception):
+        pass
+
+    async def fail(exc: Exception) -> None:
+        raise exc
+
+    async with TaskSupervisor(expected=(WrongDevice,)) as group:
+        group.start("bug", fail(RuntimeError("a bug")))
+        group.start("device", fail(WrongDevice("not an OpenCR")))
+        while len(group.failures) < 2:
+            await asyncio.sleep(0.01)
+    logged = {r.getMessage().split(" ")[0]: r.exc_info for r in caplog.records}
+    assert logged["bug"] is not None and logged["device"] is None

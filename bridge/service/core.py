@@ -468,7 +468,7 @@ class BridgeService:
             on_initialpose=self._on_initialpose,
             ros2=self.config.ros2,
         )
-        group = TaskSupervisor()
+        group = TaskSupervisor(expected=FATAL_DEVICE_ERRORS)  # a bug gets its traceback logged
         try:
             await self._build_ray_caster()
             async with group:

@@ -119,8 +119,9 @@ class TaskSupervisor:
     request or the first failure, then stop the tasks in the order the owner needs
     (:meth:`cancel`); the failures are in :attr:`failures`, oldest first."""
 
-    def __init__(self) -> None:
+    def __init__(self, expected: tuple[type[BaseException], ...] = ()) -> None:
         self._group = asyncio.TaskGroup()
+        self._expected = expected  # failures whose message says it all: logged without traceback
         self.failures: list[Exception] = []
         self.failed = asyncio.Event()
 
@@ -145,8 +146,13 @@ class TaskSupervisor:
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # kept and reported; the owner shuts down in order
-            log.error("%s failed: %s: %s; shutting down", name, type(exc).__name__, exc)
-            log.debug("%s failure", name, exc_info=exc)
+            log.error(
+                "%s failed: %s: %s; shutting down",
+                name,
+                type(exc).__name__,
+                exc,
+                exc_info=None if isinstance(exc, self._expected) else exc,
+            )
             self.failures.append(exc)
             self.failed.set()
 
