@@ -16,6 +16,9 @@ the base keeps the health every wheel source reports alike (drivers/health.py):
 - *silent*: no sign of life for ``RECONNECT_AFTER_S`` (2 s): the session ends
   (``counters.silences``) and is opened again.
 
+Both silences are counted while the driver runs (drivers.health.SilenceClock): time our own
+process did not get the CPU is not the device's silence.
+
 User callbacks (``on_sample`` …) go through :meth:`_deliver`: their exceptions are counted
 (``counters.callback_errors``) and logged, never fatal.
 """
