@@ -45,9 +45,10 @@ def _moved(a: dict[str, float], b: dict[str, float]) -> float:
 
 
 def _free_target(start: dict[str, float]) -> tuple[float, float]:
-    """A free cell with 0.3 m of clearance, 0.9-1.4 m from the robot."""
+    """A free cell with 0.3 m of clearance, 1.6-2.4 m from the robot: far enough that the
+    particles placed around it (σ 0.5 m) cannot see the true pose's scan fit at once."""
     grid = load_map(builtin_map_path("turtlebot3_world"))
-    for r in (1.1, 0.9, 1.4):
+    for r in (2.0, 1.8, 2.2, 1.6, 2.4):
         for k in range(16):
             a = 2 * math.pi * k / 16
             x, y = start["x"] + r * math.cos(a), start["y"] + r * math.sin(a)
@@ -96,11 +97,20 @@ def test_page_shows_and_drives_the_sim(tmp_path: Path) -> None:
         page.click("#map")  # focus the page (a click, not a drag: no pan)
         page.evaluate("tb3view.follow = true")
         before, marker0 = _truth(page), page.evaluate("tb3view.markers.tb3")
-        page.keyboard.down("ArrowUp")
-        time.sleep(2.5)
+        page.keyboard.down("ArrowUp")  # held until the robot has gone 0.2 m (0.15 m/s)
+        x0, y0 = before["x"], before["y"]
+        wait_js(
+            page,
+            f"Math.hypot(tb3view.robots.tb3.truth.x - {x0}, tb3view.robots.tb3.truth.y - {y0}) > 0.2",
+            15,
+            "the robot driving",
+        )
         page.keyboard.up("ArrowUp")
-        moved = _moved(before, _truth(page))
-        assert 0.15 < moved < 0.8, moved  # 0.15 m/s for ~2.5 s (deadman and ramp aside)
+        after = _truth(page)
+        ahead = (after["x"] - x0) * math.cos(before["yaw"]) + (after["y"] - y0) * math.sin(
+            before["yaw"]
+        )
+        assert ahead > 0.18  # forwards, along its heading
         wait_js(
             page,
             f"Math.hypot(tb3view.markers.tb3.wx - {marker0['wx']}, tb3view.markers.tb3.wy - {marker0['wy']}) > 0.15",

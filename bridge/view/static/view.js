@@ -11,6 +11,7 @@ const TELEOP_PERIOD_MS = 100; // well inside the bridge's 0.5 s velocity deadman
 const TELEOP_LINEAR = 0.15; // m/s (Burger's limit: 0.22)
 const TELEOP_ANGULAR = 1.0; // rad/s
 const LIDAR_SILENT_S = 1.0;
+const MIN_FRAME_MS = 50;
 const TRAIL = 3000; // estimates kept for the path drawn behind the robot (10 min at 5 Hz)
 
 const S = (window.tb3view = {
@@ -275,6 +276,7 @@ function setPosing(on) {
 }
 
 // ---- drawing ----------------------------------------------------------------------------
+let lastDraw = 0;
 function frame() {
   requestAnimationFrame(frame);
   const dpr = window.devicePixelRatio || 1, { w, h } = size();
@@ -283,7 +285,9 @@ function frame() {
     if (!S.fitted) fitMap();
     S.dirty = true;
   }
-  if (!S.dirty) return;
+  const t = performance.now();
+  if (!S.dirty || t - lastDraw < MIN_FRAME_MS) return; // ≤ 20 redraws a second: data comes at 5-10 Hz
+  lastDraw = t;
   S.dirty = false;
   const sel = S.robots[S.selected];
   if (S.follow && sel && sel.pose) { S.view.cx = sel.pose.x; S.view.cy = sel.pose.y; }
@@ -521,7 +525,7 @@ function panel() {
       $("error").textContent = `${fmt(S.error.position_m * 100, 1)} cm, ${fmt(deg(S.error.yaw_rad), 1)}°`;
     }
   }
-  $("rate").textContent = `pose ${fmt(rate(r.poseTimes), 1)} Hz · scan ${fmt(rate(r.scanTimes), 1)} Hz`;
+  $("rate").textContent = `pose ${fmt(rate(r.poseTimes), 1)} · scan ${fmt(rate(r.scanTimes), 1)} Hz`;
   health(st);
   viewStats();
   replayPanel();
