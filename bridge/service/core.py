@@ -37,9 +37,8 @@ from bridge.service.localizer import (
     OdometryHistory,
     PoseResult,
     RevolutionMotion,
-    beam_time_offsets,
     cov3_from_ros,
-    revolution_twist,
+    revolution_motion,
 )
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
@@ -71,6 +70,15 @@ FATAL_DEVICE_ERRORS: tuple[type[BaseException], ...] = (
 LIDAR_DOWN_S = 0.6  # three missed LDS-01 revolutions: switch to odometry-only poses
 FALLBACK_PERIOD_S = 0.2  # odometry-only poses at the scan rate
 MAX_QUEUED_SCANS = 2  # more waiting than this: the estimator is behind, drop the oldest
+# A revolution is localized with odometry that covers it: when the newest odometry sample is
+# older than its last reading by more than ODOM_GAP_S (two 20 Hz OpenCR periods, so a normal
+# run never waits), the estimator waits for the next sample, up to ODOM_WAIT_S after the
+# revolution's last byte, instead of extrapolating the robot's pose across a stalled wheel
+# source (a loaded machine can hold the OpenCR poll back for half a second: a burger
+# spinning at 2.8 rad/s turns 80° in that time, and a frozen odometry pose would lose it).
+ODOM_GAP_S = 0.1
+ODOM_WAIT_S = 0.3
+ODOM_DOWN_S = 1.0  # no odometry for this long: the wheel source is down, nothing to wait for
 DEVICE_STOP_S = 5.0  # a device's ordered stop (and its driver's end after it) at most this long
 
 
@@ -88,8 +96,7 @@ class _ScanJob:
     scan: Scan
     t_last_byte: float
     stamp: float  # the middle of the revolution: the pose the scan is most representative of
-    odom: tuple[float, float, float]
-    motion: RevolutionMotion | None  # the robot's motion during the revolution (deskewing)
+    received: float  # time.monotonic() at the hand-off
 
 
 class BridgeService:
@@ -124,6 +131,7 @@ class BridgeService:
         self.last_pose: PoseResult | None = None
         self.poses_published = 0
         self.scans_dropped = 0
+        self.odometry_waits_expired = 0  # revolutions localized on odometry that did not cover them
         self.scans_received = 0
         self._jobs: asyncio.Queue[_ScanJob] = asyncio.Queue()
         self._busy = False
@@ -202,30 +210,39 @@ class BridgeService:
         self._last_scan = time.monotonic()
         self.scans_received += 1
         stamp = 0.5 * (scan.stamp + scan.stamp_end)
-        latest = self.odometry.latest
-        odom = self.odometry.at(stamp) or (
-            (latest.x, latest.y, latest.yaw) if latest else (0.0, 0.0, 0.0)
-        )
-        motion = self._revolution_motion(scan, stamp) if self.config.estimator.deskew else None
         if self._jobs.qsize() >= MAX_QUEUED_SCANS:
             self._jobs.get_nowait()
             self.scans_dropped += 1
-        self._jobs.put_nowait(_ScanJob(scan, t_last_byte, stamp, odom, motion))
+        self._jobs.put_nowait(_ScanJob(scan, t_last_byte, stamp, time.monotonic()))
         if self.io is not None and self._loop is not None:
             self._loop.call_soon(
                 self.io.publish_scan, scan
             )  # after the hand-off: not on the latency path
 
-    def _revolution_motion(self, scan: Scan, stamp: float) -> RevolutionMotion | None:
-        """The odometry's twist from the revolution's first reading to its last (the newest
-        odometry sample is extrapolated along its arc when the last reading is newer), and
-        each beam's time from ``stamp``; None without odometry."""
-        start, end = self.odometry.at(scan.stamp), self.odometry.at(scan.stamp_end)
-        if start is None or end is None:
-            return None
-        v, w = revolution_twist(start, end, scan.stamp_end - scan.stamp)
-        dt = beam_time_offsets(scan.stamp, scan.time_increment, len(scan), scan.first_beam, stamp)
-        return RevolutionMotion(v, w, dt)
+    async def _odometry_for(
+        self, job: _ScanJob
+    ) -> tuple[tuple[float, float, float], RevolutionMotion | None]:
+        """The odometry pose at the job's stamp and (``estimator.deskew``) the motion during
+        its revolution, once odometry covers the revolution (ODOM_GAP_S, ODOM_WAIT_S)."""
+        end = job.scan.stamp_end
+        while (latest := self.odometry.latest) is not None and end - latest.stamp > ODOM_GAP_S:
+            if self.clock() - latest.stamp > ODOM_DOWN_S:
+                break
+            if time.monotonic() - job.received > ODOM_WAIT_S:
+                self.odometry_waits_expired += 1
+                break
+            await asyncio.sleep(0.01)
+        latest = self.odometry.latest
+        odom = self.odometry.at(job.stamp) or (
+            (latest.x, latest.y, latest.yaw) if latest else (0.0, 0.0, 0.0)
+        )
+        if not self.config.estimator.deskew:
+            return odom, None
+        s = job.scan
+        motion = revolution_motion(
+            self.odometry, s.stamp, s.stamp_end, s.time_increment, len(s), s.first_beam, job.stamp
+        )
+        return odom, motion
 
     def wheels_ready(self) -> bool:
         """The wheel source can take velocity commands now (WheelSource.ready: connected,
@@ -326,18 +343,19 @@ class BridgeService:
             with_particles = now - self._last_particles >= 1.0 / self.config.estimator.particles_hz
             if with_particles:
                 self._last_particles = now
+            odom, motion = await self._odometry_for(job)
             if self.recording is not None:  # what the estimator takes, for an exact replay
                 model = self.model
                 offset = model.lidar_offset_x_m if model is not None else None
-                self.recording.scan(job.scan, job.stamp, job.odom, offset, job.motion)
+                self.recording.scan(job.scan, job.stamp, odom, offset, motion)
             self._busy = True
             step = functools.partial(
                 localizer.scan_update,
                 job.stamp,
-                job.odom,
+                odom,
                 job.scan.ranges,
                 job.scan.angles(),
-                motion=job.motion,
+                motion=motion,
                 with_particles=with_particles,
             )
             try:
@@ -431,6 +449,7 @@ class BridgeService:
                 "update_ms": percentiles(self.update_ms),
                 "scans_received": self.scans_received,
                 "scans_dropped": self.scans_dropped,
+                "odometry_waits_expired": self.odometry_waits_expired,
                 "deskew": self.config.estimator.deskew,
                 # what make_ray_caster(..., "auto") chose, with its accuracy_within_one_cell
                 "ray_caster": self._caster.describe() if self._caster is not None else None,

@@ -40,6 +40,7 @@ __all__ = [
     "build_beam_model",
     "cov3_from_ros",
     "deskew",
+    "revolution_motion",
     "revolution_twist",
 ]
 
@@ -211,6 +212,26 @@ class RevolutionMotion:
         out = np.column_stack([x + chord * np.cos(heading), y + chord * np.sin(heading), th + dth])
         out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
         return out
+
+
+def revolution_motion(
+    history: OdometryHistory,
+    stamp: float,
+    stamp_end: float,
+    time_increment: float,
+    n: int,
+    first_beam: int | None,
+    t_ref: float,
+) -> RevolutionMotion | None:
+    """What the service deskews a revolution with (first reading at ``stamp``, last at
+    ``stamp_end``; beams as :func:`beam_time_offsets`): the odometry's twist from the first
+    reading to the last (past the newest sample, along its arc) and each beam's time from
+    ``t_ref``; None without odometry."""
+    start, end = history.at(stamp), history.at(stamp_end)
+    if start is None or end is None:
+        return None
+    v, w = revolution_twist(start, end, stamp_end - stamp)
+    return RevolutionMotion(v, w, beam_time_offsets(stamp, time_increment, n, first_beam, t_ref))
 
 
 @dataclass(frozen=True, slots=True)
