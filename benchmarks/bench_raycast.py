@@ -136,16 +136,16 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     t_ref = median_time(lambda: _cast_reference(grid, ref_poses, angles, args.max_range), 1)
     ref_rate = ref_poses.shape[0] * args.beams / t_ref
     rows.append(
-        f"| {label_map} | reference (loop) | – | – | – | {ref_rate / 1e6:7.3f} | {1e3 * n_rays / ref_rate:8.1f} "
+        f"| {label_map} | reference (loop) | – | – | – | {ref_rate / 1e6:7.3f} (wall) | {1e3 * n_rays / ref_rate:8.1f} "
         "| 100.0 % | 100.0 % |   0.00 |"
     )
     print(rows[-1], flush=True)
     built = []
     for label, method, kw in variants(args, cache) + extra:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         # the cache folder is new for this run: a table's first construction builds it
         caster = make_ray_caster(grid, args.max_range, method, **kw)
-        build = time.perf_counter() - t0
+        build = f"{time.perf_counter() - t0:.2f} / {time.process_time() - c0:.2f}"
         cached = "–"
         if isinstance(caster, LutRayCaster):
             t0 = time.perf_counter()
@@ -158,19 +158,22 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
         elif method == "auto":
             label += f": {caster.method}"
         built.append((label, caster, build, cached))
-        print(f"  built {label} in {build:.1f} s", flush=True)
+        print(f"  built {label} in {build} s (wall / CPU)", flush=True)
     # timed in turns (one call of each caster per round), so a load change on this shared
-    # machine hits every method alike; the median of the rounds per caster
-    times: list[list[float]] = [[] for _ in built]
+    # machine hits every method alike; the median of the rounds per caster, by the wall
+    # clock and by this process's CPU time (what the cast cost, without waiting for a core)
+    times: list[list[tuple[float, float]]] = [[] for _ in built]
     for _ in range(args.repeats):
         for n, (_, caster, _, _) in enumerate(built):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             caster.cast_poses(poses, angles)
-            times[n].append(time.perf_counter() - t0)
+            times[n].append((time.perf_counter() - t0, time.process_time() - c0))
     for (label, caster, build, cached), ts in zip(built, times, strict=True):
-        t = float(np.median(ts))
+        t = float(np.median([w for w, _ in ts]))
+        cpu = float(np.median([c for _, c in ts]))
         rows.append(
-            f"| {label_map} | {label} | {build:.3f} | {cached} | {caster.nbytes / 2**20:.1f} | {n_rays / t / 1e6:7.3f} "
+            f"| {label_map} | {label} | {build} | {cached} | {caster.nbytes / 2**20:.1f} "
+            f"| {n_rays / t / 1e6:6.2f} / {n_rays / max(cpu, 1e-9) / 1e6:6.2f} "
             f"| {1e3 * t:8.2f} | {error_stats(grid, caster, args.max_range, np.random.default_rng(1))} |"
         )
         print(rows[-1], flush=True)
@@ -240,7 +243,7 @@ def main() -> None:
         f"rays: {args.poses} poses × {args.beams} beams, max range {args.max_range} m, median of {args.repeats}\n"
     )
     header = (
-        "| map | method | build s (fresh) | build s (cached) | memory MiB | Mrays/s | ms per "
+        "| map | method | build s fresh (wall / CPU) | build s (cached) | memory MiB | Mrays/s (wall / CPU) | ms per "
         f"{args.poses}×{args.beams} | within 1 cell | within 2 cells | median error mm |"
     )
     print(header)

@@ -19,7 +19,7 @@ Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors
   across the ray. Its ``accuracy`` (share of a fixed-seed sample of rays within one cell of
   the exact traversal) is measured at build and cached with it.
 - ``"auto"``: ``choose_ray_caster`` picks the most accurate table layout that fits the memory
-  budget (256 MiB by default) and a build of at most MAX_BUILD_RAYS rays, with the pick
+  budget (256 MiB by default) and a build of at most MAX_BUILD_WORK, with the pick
   (pick.py) when the table stays small enough for the CPU caches, else "march".
 """
 
@@ -44,7 +44,7 @@ __all__ = [
     "ACCURACY_RAYS",
     "AUTO_LAYOUTS",
     "DEFAULT_MEMORY_BUDGET",
-    "MAX_BUILD_RAYS",
+    "MAX_BUILD_WORK",
     "PICK_MAX_BYTES",
     "ExactRayCaster",
     "LutRayCaster",
@@ -65,10 +65,12 @@ __all__ = [
 DEFAULT_MEMORY_BUDGET = 256 * 2**20  # bytes: what "auto" may spend on a table
 # (sub-cells per side, θ bins) that "auto" tries, most accurate first
 AUTO_LAYOUTS = ((2, 1024), (2, 512), (1, 512), (1, 256), (1, 128), (1, 64))
-# Rays cast to build a table (free cells × sub-cells² × bins): the ACES building at 512 bins
-# casts 153 M (docs/estimator-maps-sensors.md has its build times); 250 M admits a floor of
-# ~480 000 free cells at 512 bins, beyond which the bins halve.
-MAX_BUILD_RAYS = 250_000_000
+# Work of a table build, in cells × runs gathered (sweep.py): free cells · s² · B patterns of
+# about 1 + 0.37 · max_range_cells runs each (the mean |minor component| of a heading over an
+# octant). The ACES building at 512 bins and 3.5 m is 4.2e9 (its build times:
+# docs/estimator-maps-sensors.md); a 50 m lidar on the same map would be 14× that, so "auto"
+# gives it fewer bins or "march".
+MAX_BUILD_WORK = 7.0e9
 # The pick reads up to nine table rows per pose instead of one: beyond what the CPU caches
 # hold, those reads miss (the 1000 × 1000 office, 226 MiB: 3.3 against 23 M rays/s without
 # it, same run); within it the pick costs nothing measurable (TurtleBot3 World, 51 MiB).
@@ -87,8 +89,8 @@ def choose_ray_caster(
 
     The first layout of AUTO_LAYOUTS — (s, B): s × s sub-cells per free cell, B θ bins — whose
     table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for, the sub-cell index
-    and, with the pick, its tables) and whose build casts at most MAX_BUILD_RAYS rays (free
-    cells · s² · B) gives a "lut" with those settings; if none fits, "march" (exact, no table,
+    and, with the pick, its tables) and whose build stays within MAX_BUILD_WORK (free cells · s²
+    · B · (1 + 0.37 · max_range / resolution)) gives a "lut" with those settings; if none fits, "march" (exact, no table,
     ~50× slower). pick=None uses the pick (pick.py: read the sample closest across the ray
     among the cell's and its neighbours') when that table stays within PICK_MAX_BYTES.
     TurtleBot3 World (7 939 free cells) gets (2, 1024) with the pick (58 MB); a building floor
@@ -96,8 +98,9 @@ def choose_ray_caster(
     """
     free = int((~blocked_mask(grid, unknown_is_obstacle)[1:-1, 1:-1]).sum())
     bits = entry_bits_for(grid, max_range)
+    runs_per_pattern = 1.0 + 0.37 * max_range / grid.resolution
     for s, bins in AUTO_LAYOUTS:
-        if free * s * s * bins > MAX_BUILD_RAYS:
+        if free * s * s * bins * runs_per_pattern > MAX_BUILD_WORK:
             continue
         with_pick = lut_bytes(free, grid.data.shape, s, bins, bits, pick=True)
         use_pick = with_pick <= PICK_MAX_BYTES if pick is None else pick
