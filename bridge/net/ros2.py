@@ -17,7 +17,6 @@ Two key layouts carry the same bytes (§2):
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -79,7 +78,6 @@ __all__ = [
     "yaw_to_quaternion",
 ]
 
-log = logging.getLogger(__name__)
 
 POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"

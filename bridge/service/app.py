@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import math
 import os
 import signal
@@ -48,8 +47,6 @@ __all__ = [
     "run_bridge",
     "run_command",
 ]
-
-log = logging.getLogger(__name__)
 
 EXIT_FAILURE = 1  # a task failed (a bug): logged, then the same ordered shutdown
 EXIT_USAGE = 2  # bad configuration, map, Zenoh setup
