@@ -69,7 +69,7 @@ def count_zenoh_sessions() -> Iterator[None]:
 
 
 @pytest.fixture(autouse=True)
-def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
+def no_leaks() -> Iterator[None]:
     """Fail a test that leaves threads running, PTY/file descriptors or Zenoh sessions open
     behind it (the sessions are closed, so one leak does not fail the tests after it)."""
     threads_before = _python_threads()
