@@ -42,9 +42,9 @@ from bridge.cli_options import (
     record_arguments,
     replay_arguments,
     run_arguments,
-    sim_arguments,
 )
 from bridge.config import BridgeConfig, ConfigError, load_config
+from bridge.fleet.arguments import fleet_arguments, fleet_sim_arguments, router_arguments
 from bridge.offline.arguments import calibrate_arguments, eval_arguments, map_from_log_arguments
 
 __all__ = ["COMMANDS", "Command", "build_parser", "main", "parse_args"]
@@ -90,12 +90,13 @@ class Command:
 
 COMMANDS: dict[str, Command] = {
     "sim": Command(
-        "bridge.service.sim:run_sim",
-        "emulated TurtleBot3 + bridge in one process",
-        sim_arguments,
+        "bridge.fleet.sim:run_sim",
+        "emulated TurtleBot3 + bridge in one process (--robots N: a fleet)",
+        fleet_sim_arguments,
         description="The emulated OpenCR and lidar on PTYs, the bridge connected to them "
         "through the real serial drivers, MCL on the TurtleBot3 World map, Zenoh output "
-        "and a live status line. Ctrl-C (or --duration) ends it with a summary.",
+        "and a live status line. Ctrl-C (or --duration) ends it with a summary. With "
+        "--robots N: N robots in one world, each with its own bridge under its own namespace.",
     ),
     "run": Command(
         "bridge.service.app:run_bridge",
@@ -103,6 +104,22 @@ COMMANDS: dict[str, Command] = {
         run_arguments,
         description="Connect to a TurtleBot3's OpenCR (or U2D2 motors) and lidar, localize "
         "on --map and publish over Zenoh.",
+    ),
+    "router": Command(
+        "bridge.fleet.router:main",
+        "a Zenoh router for a fleet of bridges",
+        router_arguments,
+        description="A Zenoh router (zenoh-python's router mode; the official zenohd serves "
+        "equally, with the same --zenoh-config file). Robots and fleet tools connect to it "
+        "with --zenoh-connect tcp/HOST:7447 (docs/fleet.md).",
+    ),
+    "fleet": Command(
+        "bridge.fleet.view:main",
+        "every robot on the Zenoh network: a live table, --json, or --echo KEY",
+        fleet_arguments,
+        description="Discover the bridges by their liveliness tokens (NS/alive/bridge) and show "
+        "each one's pose, rate, latency, device health and last message; robots join and "
+        "leave the table as their tokens come and go (docs/fleet.md).",
     ),
     "replay": Command(
         "bridge.offline.tools:run_replay",

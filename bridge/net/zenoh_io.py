@@ -212,16 +212,23 @@ class ZenohIO:
         self, source: str, decoder: Callable[[bytes], Any]
     ) -> Callable[[zenoh.Sample], None]:
         def callback(sample: zenoh.Sample) -> None:
-            self._deliver(source, decoder, sample.payload)
+            self._deliver(source, decoder, sample.payload, str(sample.key_expr))
 
         return callback
 
     def _deliver(
-        self, source: str, decoder: Callable[[bytes], Any], payload: bytes | zenoh.ZBytes
+        self,
+        source: str,
+        decoder: Callable[[bytes], Any],
+        payload: bytes | zenoh.ZBytes,
+        key_expr: str | None = None,
     ) -> None:
         """Runs on a Zenoh thread; the one gate of every inbound message.
 
-        An oversized payload is refused before it is copied; the rest are decoded and
+        A put on a wildcard key expression (``*/cmd_vel``, ``**``, ``tb3_$*/cmd_vel``) reaches
+        every subscriber it intersects, with the wildcard as its ``key_expr``: it is refused
+        (``wildcard``), so one put can never drive several robots (docs/fleet.md). An
+        oversized payload is refused before it is copied; the rest are decoded and
         validated here (pure functions), so every message is counted by what became of it.
         A valid command waits in a one-slot mailbox per source for the loop: a flood costs the
         loop one wake-up per turn, never a growing queue, and a command replaced before the
@@ -229,6 +236,10 @@ class ZenohIO:
         if self._closed:
             return
         try:
+            if key_expr is not None and "*" in key_expr:
+                raise PayloadError(
+                    "wildcard", f"a put on {key_expr!r} is not addressed to one robot"
+                )
             if len(payload) > payloads.MAX_INBOUND_BYTES:
                 raise PayloadError(
                     "too_large", f"{len(payload)} bytes exceed {payloads.MAX_INBOUND_BYTES}"

@@ -1,0 +1,131 @@
+"""The flags of ``tb3-bridge router``, ``tb3-bridge fleet`` and ``sim --robots`` (bridge/cli.py's
+command table names these functions). Like bridge/cli_options.py, this module imports nothing
+but argparse and bridge.config: ``tb3-bridge --help`` builds every parser.
+
+``--robots``, ``--namespace-pattern``, ``--listen``, ``--echo`` and ``--period`` are the
+commands' own flags (they stay in the parsed namespace); the Zenoh flags are the shared group.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bridge.cli_options import config_options, sim_arguments, zenoh_options
+
+__all__ = [
+    "DEFAULT_ROUTER_LISTEN",
+    "fleet_arguments",
+    "fleet_sim_arguments",
+    "namespaces",
+    "router_arguments",
+]
+
+DEFAULT_ROUTER_LISTEN = "tcp/0.0.0.0:7447"  # Zenoh's registered port
+DEFAULT_PATTERN = "tb3_{i}"
+MAX_SIM_ROBOTS = 64
+
+
+def _robot_count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a whole number of robots, got {text!r}"
+        ) from None
+    if not 1 <= n <= MAX_SIM_ROBOTS:
+        raise argparse.ArgumentTypeError(f"--robots must be 1..{MAX_SIM_ROBOTS}, got {n}")
+    return n
+
+
+def namespaces(pattern: str, count: int) -> list[str]:
+    """``pattern`` with ``{i}`` = 1 … count: the robots' namespaces. ValueError when the
+    pattern has no ``{i}``, other fields, or gives a namespace Zenoh keys cannot start with."""
+    from bridge.config import ConfigError, validate_namespace
+
+    if "{i}" not in pattern:
+        raise ValueError(f"--namespace-pattern {pattern!r} must contain {{i}} (the robot's number)")
+    try:
+        names = [pattern.format(i=i) for i in range(1, count + 1)]
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ValueError(
+            f"--namespace-pattern {pattern!r}: only {{i}} may be a field ({exc})"
+        ) from None
+    for ns in names:
+        try:
+            validate_namespace(ns)
+        except ConfigError as exc:
+            raise ValueError(f"--namespace-pattern {pattern!r}: {exc}") from None
+    return names
+
+
+def fleet_sim_arguments(p: argparse.ArgumentParser) -> None:
+    """``sim``'s flags and the fleet's: N robots in one world, one bridge stack each."""
+    f = p.add_argument_group("fleet (docs/fleet.md)")
+    f.add_argument(
+        "--robots",
+        metavar="N",
+        type=_robot_count,
+        help="emulate N robots in one world, each with its own bridge stack under its own "
+        "namespace (default: one robot under --namespace)",
+    )
+    f.add_argument(
+        "--namespace-pattern",
+        metavar="PATTERN",
+        help=f"the robots' namespaces with --robots, {{i}} = 1..N (default: {DEFAULT_PATTERN})",
+    )
+    sim_arguments(p)
+
+
+def router_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        help=f"listen on ENDPOINT (repeatable; default: {DEFAULT_ROUTER_LISTEN}, or the "
+        "--zenoh-config file's listen endpoints)",
+    )
+    p.add_argument(
+        "--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)"
+    )
+    config_options(p, namespace=False)
+    z = p.add_argument_group("Zenoh")
+    z.add_argument(
+        "--zenoh-config",
+        metavar="FILE.json5",
+        type=Path,
+        dest="zenoh.config_file",
+        help="a Zenoh config file (zenohd's format); the router mode and --listen go on top",
+    )
+    z.add_argument(
+        "--zenoh-connect",
+        metavar="ENDPOINT",
+        action="append",
+        dest="zenoh.connect",
+        help="another router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable)",
+    )
+    z.add_argument(
+        "--zenoh-multicast",
+        choices=("on", "off"),
+        dest="zenoh.multicast_scouting",
+        help="answer multicast scouting on the LAN (default: the config file's, else Zenoh's: on)",
+    )
+
+
+def fleet_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--echo",
+        metavar="KEY",
+        help="print every robot's NS/KEY as it arrives (e.g. pose, status, sim/ground_truth) "
+        "instead of the table",
+    )
+    p.add_argument(
+        "--period",
+        metavar="S",
+        type=float,
+        default=1.0,
+        help="redraw the table (or print a --json line) every S seconds (default: 1)",
+    )
+    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
+    config_options(p, namespace=False)
+    zenoh_options(p)
