@@ -140,7 +140,7 @@ def warm_ray_casting_cache() -> None:
     from estimator.maps import builtin_map_path, load_map
     from estimator.raycast import make_ray_caster
 
-    make_ray_caster(load_map(builtin_map_path()), 3.5, "lut")
+    make_ray_caster(load_map(builtin_map_path()), 3.5, "auto")  # what the service and replay use
 
 
 @pytest.fixture

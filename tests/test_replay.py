@@ -262,3 +262,46 @@ def test_offline_localizer_is_the_service_localizer_with_its_own_sensor_model() 
         offline.sensor_model.caster.method == "march"
         and service.sensor_model.caster.method == "lut"
     )
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+async def test_run_and_replay_choose_the_same_ray_caster_on_a_building_sized_map(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """800 × 800 cells (an office floor, half of it free): the service (`run`, `sim`) builds its
+    caster before the devices start, replay builds its own; both ask make_ray_caster(...,
+    "auto"), so they get the same caster with the same accuracy, which NS/status shows."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bridge.config import BridgeConfig
+    from bridge.net.payloads import InitialPoseCommand
+    from bridge.offline.replay import build_localizer
+    from bridge.service.core import BridgeService
+    from estimator.raycast import office_map
+
+    monkeypatch.setenv("TB3_BRIDGE_CACHE", str(tmp_path / "cache"))  # a fresh table
+    grid = office_map(seed=1, size=800)
+    assert grid.width >= 800 and grid.height >= 800
+    service = BridgeService(
+        BridgeConfig(command="run"),
+        None,  # type: ignore[arg-type]  # no Zenoh: only the caster is built
+        grid,
+        initial_pose=InitialPoseCommand(global_localization=True),
+    )
+    service._loop = asyncio.get_running_loop()
+    service._executor = ThreadPoolExecutor(max_workers=1)
+    try:
+        await service._build_ray_caster()
+    finally:
+        service._executor.shutdown()
+    online = service.status()["estimator"]["ray_caster"]
+    service._caster = None  # the table is large: one at a time
+    offline = build_localizer(grid, max_range=3.5).sensor_model.caster.describe()
+    assert online["from_cache"] is False and offline["from_cache"] is True  # the same table
+    same = ("method", "parameters", "memory_bytes", "accuracy_within_one_cell")
+    assert {k: online[k] for k in same} == {k: offline[k] for k in same}
+    # a building-sized map: not the TurtleBot3 World's layout (2 sub-cells, 1024 θ bins)
+    assert online["method"] == "lut" and online["parameters"]["theta_bins"] <= 512
+    assert online["accuracy_within_one_cell"] > 0.9
