@@ -178,3 +178,59 @@ def test_without_teleop_the_page_says_so_and_the_bridge_refuses_cmd_vel(tmp_path
         )
         wait_js(page, "tb3view.refused.some(r => r.includes('teleop is off'))", 5, "the refusal")
         assert _moved(before, _truth(page)) > 0.0  # the patrol still drives it
+
+
+class _NoCommands:
+    def initialpose(self, ns: str, doc: dict[str, Any]) -> None:
+        raise ValueError("not in this test")
+
+    cmd_vel = control = initialpose  # type: ignore[assignment]
+
+    def state(self) -> None:
+        return None
+
+
+def _odometry_only_poses(feed: Any, stop: float) -> None:
+    """A bridge whose lidar is down: poses keep coming (from odometry), no scan."""
+    import asyncio
+
+    import numpy as np
+
+    from bridge.net import payloads
+
+    t = time.time()
+    feed.robot("tb3", True)
+    feed.push("tb3", "pose", payloads.encode_pose(t, -2.0, -0.5, 0.0, np.eye(6).ravel() * 0.01, 1))
+    status = {"model": "burger", "devices": {"lidar": {"connected": False, "last_error": "gone"}},
+              "estimator": {"pose_source": "odometry"}}  # fmt: skip
+    feed.push("tb3", "status", payloads.encode_status(status))
+    if time.monotonic() < stop:
+        asyncio.get_running_loop().call_later(0.2, _odometry_only_poses, feed, stop)
+
+
+@pytest.mark.timeout(60)
+def test_lidar_down_shows_the_odometry_only_pose(tmp_path: Path) -> None:
+    from bridge.config import ViewSettings
+    from bridge.view.hub import ViewHub
+
+    port = free_port()
+    hub = ViewHub(
+        ViewSettings(web=f"127.0.0.1:{port}"),
+        mode="run",
+        grid=load_map(builtin_map_path("turtlebot3_world")),
+        attach=lambda feed, loop: _NoCommands(),
+        web_default=None,
+    )
+    hub.start()
+    try:
+        hub.call(_odometry_only_poses, hub.feed, time.monotonic() + 30)
+        with browser_page(tmp_path / "profile") as page:
+            page.goto(f"http://127.0.0.1:{port}/")
+            wait_js(
+                page, "tb3view.markers.tb3 && tb3view.markers.tb3.odometry", 20, "odometry only"
+            )
+            assert page.is_visible("#banner") and "odometry" in page.inner_text("#banner")
+            assert "odometry only" in page.inner_text("#source")
+            assert "DOWN" in page.inner_text("#devices") and "gone" in page.inner_text("#devices")
+    finally:
+        hub.stop()

@@ -49,7 +49,8 @@ function healthDevices(st) {
     rows.push(`<tr><td>${esc(name)}</td><td class="${ok ? "ok" : "bad"}">${ok ? "connected" : "DOWN"}</td>` +
       `<td>${fmt(d.rate_hz, 1)} Hz</td><td>${d.restarts ?? 0}</td></tr>`);
     const err = d.last_error || d.last_failure;
-    if (err) rows.push(`<tr><td colspan="4" class="err">${esc(String(err))}</td></tr>`);
+    // the reason it is down in red; a connected device's past trouble in grey
+    if (err) rows.push(`<tr><td colspan="4" class="${ok ? "past" : "err"}">${ok ? "last: " : ""}${esc(String(err))}</td></tr>`);
   }
   $("devices").innerHTML = rows.join("");
 }
