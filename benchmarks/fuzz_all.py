@@ -61,7 +61,7 @@ def _print_result(r: Result) -> None:
         print(f"{'':<20}   hex: {ex['hex'][:160]}")
 
 
-def main(argv: list[str] | None = None) -> int:
+def _arguments(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--inputs", type=int, default=10_000, help="inputs per parser")
     parser.add_argument("--seconds", type=float, default=float("inf"), help="time cap per parser")
@@ -69,23 +69,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--structured-seconds", type=float, help="time cap per structured parser")
     parser.add_argument("--only", action="append", help="parser names (comma-separated)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--bound-s", type=float, default=1.0, help="time bound per input")
+    parser.add_argument("--bound-s", type=float, default=1.0, help="CPU time bound per input")
     parser.add_argument("--max-rss-growth-mib", type=float, default=64.0)
     parser.add_argument("--crash-dir", type=Path, help="save each violating input here")
     parser.add_argument("--json", type=Path, help="write the results as JSON")
     parser.add_argument("--list", action="store_true", help="name the parsers and exit")
     args = parser.parse_args(argv)
-    targets = all_targets()
+    names = {t.name for t in all_targets()}
+    args.wanted = {n.strip() for item in args.only or [] for n in item.split(",") if n.strip()}
+    if args.wanted - names:
+        parser.error(f"unknown parser(s) {sorted(args.wanted - names)}; --list names them")
+    return args
+
+
+def _fuzz(target: Target, args: argparse.Namespace, workdir: Path) -> Result:
+    structured = target.kind != "byte"
+    return fuzz_target(
+        target,
+        inputs=args.structured_inputs if structured and args.structured_inputs else args.inputs,
+        seconds=args.structured_seconds if structured and args.structured_seconds else args.seconds,
+        seed=args.seed,
+        workdir=workdir,
+        bound_s=args.bound_s,
+        max_rss_growth_mib=args.max_rss_growth_mib,
+        crash_dir=args.crash_dir,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _arguments(argv)
+    targets = [t for t in all_targets() if not args.wanted or t.name in args.wanted]
     if args.list:
         for t in targets:
             print(f"{t.name:<20} {t.kind:<10} {', '.join(e.__name__ for e in t.allowed) or '-'}")
         return 0
-    if args.only:
-        wanted = {name.strip() for item in args.only for name in item.split(",") if name.strip()}
-        unknown = wanted - {t.name for t in targets}
-        if unknown:
-            parser.error(f"unknown parser(s) {sorted(unknown)}; --list names them")
-        targets = [t for t in targets if t.name in wanted]
     # the parsers log what they drop; millions of such lines would only measure the terminal
     logging.disable(logging.CRITICAL)
     warnings.simplefilter("ignore", RuntimeWarning)  # numpy's overflow notes on huge values
@@ -100,34 +117,16 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         for target in targets:
-            structured = target.kind != "byte"
-            result = fuzz_target(
-                target,
-                inputs=args.structured_inputs
-                if structured and args.structured_inputs
-                else args.inputs,
-                seconds=args.structured_seconds
-                if structured and args.structured_seconds
-                else args.seconds,
-                seed=args.seed,
-                workdir=workdir,
-                bound_s=args.bound_s,
-                max_rss_growth_mib=args.max_rss_growth_mib,
-                crash_dir=args.crash_dir,
-            )
-            results.append(result)
-            _print_result(result)
+            results.append(_fuzz(target, args, workdir))
+            _print_result(results[-1])
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     total = time.perf_counter() - started
     bad = sum(r.violations for r in results)
     print(f"total: {sum(r.inputs for r in results)} inputs in {total:.1f} s, {bad} violation(s)")
     if args.json is not None:
-        doc = {
-            "seed": args.seed,
-            "wall_s": round(total, 2),
-            "results": [r.as_dict() for r in results],
-        }
+        doc = {"seed": args.seed, "wall_s": round(total, 2)}
+        doc["results"] = [r.as_dict() for r in results]
         args.json.write_text(json.dumps(doc, indent=1))
     return 1 if bad else 0
 

@@ -19,6 +19,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["fuzz_main"]
 
@@ -33,7 +34,7 @@ def fuzz_main(load_targets: Callable[[], Sequence[object]]) -> None:
     from fuzz.runner import Target, Violation
 
     workdir = Path(tempfile.mkdtemp(prefix="tb3-atheris-"))
-    built = []
+    built: list[list[Any]] = []  # [target, harness, samples]
     for target in targets:
         assert isinstance(target, Target)
         harness, samples = target.build(workdir)

@@ -121,7 +121,7 @@ def _label(exc: BaseException) -> str:
 
 def _where(exc: BaseException) -> str:
     """file:line of the innermost frame of the traceback (where the parser broke)."""
-    frames = traceback.extract_tb(exc.__traceback__)
+    frames = list(traceback.extract_tb(exc.__traceback__))
     if isinstance(exc, InputTimeout):
         frames = frames[:-1]  # the watchdog's own frame: show where the input was
     if not frames:
@@ -179,70 +179,69 @@ def fuzz_target(
     result = Result(target.name, target.kind)
     harness, samples = target.build(workdir)
     mutator = Mutator(samples, random.Random(_target_seed(seed, target.name)), target.max_size)
-    allowed = target.allowed
     warmup = max(1, min(inputs // 20, 2000))
     dog = _Watchdog(bound_s)
-    perf = time.perf_counter
-    start = perf()
+    start = time.perf_counter()
     deadline = start + seconds
     rss_start = rss_mib()
     n = 0
     with dog.armed():
-        while n < inputs:
-            if perf() > deadline:
-                break
+        while n < inputs and time.perf_counter() <= deadline:
             data = mutator.next()
-            problem: str | None = None
-            kind = ""
-            cpu0 = time.thread_time()
-            t0 = perf()
-            try:
-                dog.started_cpu = cpu0
-                dog.started = t0
-                try:
-                    harness.run(data)
-                finally:
-                    dog.started = None
-            except Violation as exc:
-                problem, kind = f"check failed: {exc}", f"check at {_where(exc)}"
-            except InputTimeout as exc:
-                problem = f"hang: interrupted after {bound_s:g} s"
-                kind = f"hang at {_where(exc)}"
-            except allowed as exc:
-                result.errors[_label(exc)] += 1
-            except Exception as exc:
-                problem = f"undocumented {type(exc).__name__}: {exc} ({_where(exc)})"
-                kind = f"{type(exc).__name__} at {_where(exc)}"
-            elapsed = perf() - t0
-            cpu = time.thread_time() - cpu0
-            if problem is None and cpu > bound_s:
-                problem = f"slow: {cpu:.2f} s of CPU for one input (bound {bound_s:g} s)"
-                kind = "slow input"
-            result.slowest_ms = max(result.slowest_ms, elapsed * 1000)
-            result.slowest_cpu_ms = max(result.slowest_cpu_ms, cpu * 1000)
+            found = _one_input(harness, data, target.allowed, dog, result)
             n += 1
-            if problem is not None:
-                _record(result, kind, problem, data, n, crash_dir, max_examples)
+            if found is not None:
+                _record(result, *found, data, n, crash_dir, max_examples)
                 _add_counted(result, harness)
                 harness, _ = target.build(workdir)  # a fresh parser: no cascade of failures
             if n == warmup:
                 rss_start = rss_mib()
-    result.wall_s = perf() - start
+    result.wall_s = time.perf_counter() - start
     result.inputs = n
     result.rss_start_mib = rss_start
     result.rss_growth_mib = rss_mib() - rss_start
     _add_counted(result, harness)
     if result.rss_growth_mib > max_rss_growth_mib:
-        _record(
-            result,
-            "memory",
-            f"memory: RSS grew {result.rss_growth_mib:.1f} MiB after the warm-up",
-            b"",
-            n,
-            None,
-            max_examples,
-        )
+        problem = f"memory: RSS grew {result.rss_growth_mib:.1f} MiB after the warm-up"
+        _record(result, "memory", problem, b"", n, None, max_examples)
     return result
+
+
+def _one_input(
+    harness: Harness,
+    data: bytes,
+    allowed: tuple[type[BaseException], ...],
+    dog: _Watchdog,
+    result: Result,
+) -> tuple[str, str] | None:
+    """Run one input: None, or (kind, problem) of the violation it caused."""
+    bound_s = dog.bound_s
+    found: tuple[str, str] | None = None
+    cpu0 = time.thread_time()
+    t0 = time.perf_counter()
+    try:
+        dog.started_cpu = cpu0
+        dog.started = t0
+        try:
+            harness.run(data)
+        finally:
+            dog.started = None
+    except Violation as exc:
+        found = f"check at {_where(exc)}", f"check failed: {exc}"
+    except InputTimeout as exc:
+        found = f"hang at {_where(exc)}", f"hang: interrupted after {bound_s:g} s"
+    except allowed as exc:
+        result.errors[_label(exc)] += 1
+    except Exception as exc:
+        name = type(exc).__name__
+        found = f"{name} at {_where(exc)}", f"undocumented {name}: {exc} ({_where(exc)})"
+    elapsed = time.perf_counter() - t0
+    cpu = time.thread_time() - cpu0
+    if found is None and cpu > bound_s:
+        found = "slow input", f"slow: {cpu:.2f} s of CPU for one input (bound {bound_s:g} s)"
+    result.slowest_ms = max(result.slowest_ms, elapsed * 1000)
+    result.slowest_cpu_ms = max(result.slowest_cpu_ms, cpu * 1000)
+    return found
 
 
 def _add_counted(result: Result, harness: Harness) -> None:
