@@ -121,10 +121,10 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     grid = load_bench_map(name)
     chosen, layout = choose_ray_caster(grid, args.max_range, int(args.budget_mb * 2**20))
     extra = []
-    if chosen == "lut":  # the pick's share: auto's layout read at the containing sub-cell
-        extra = [
-            ("auto's layout without the pick", "lut", {**layout, "pick": False, "cache_dir": cache})
-        ]
+    if chosen == "lut":  # what the pick buys and costs: auto's layout with it flipped
+        flipped = not layout["pick"]
+        label = f"auto's layout {'with' if flipped else 'without'} the pick"
+        extra = [(label, "lut", {**layout, "pick": flipped, "cache_dir": cache})]
     free = int(grid.free_mask.sum())
     label_map = f"{name} ({grid.width}×{grid.height}, {free} free)"
     rng = np.random.default_rng(0)
