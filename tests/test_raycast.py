@@ -394,12 +394,11 @@ def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
         },
     )
     method, kw = choose_ray_caster(big, 3.5)
-    # 226 MB with the pick: past PICK_MAX_BYTES, so without it
-    assert (method, kw["subdivisions"], kw["theta_bins"], kw["pick"]) == ("lut", 1, 512, False)
-    assert choose_ray_caster(big, 3.5, pick=True)[1]["theta_bins"] == 512
-    # the same map in 64 MiB: 128 bins (58 MB); forcing the pick there costs the next halving
-    assert choose_ray_caster(big, 3.5, 64 * 2**20)[1]["theta_bins"] == 128
-    assert choose_ray_caster(big, 3.5, 64 * 2**20, pick=True)[1]["theta_bins"] == 64
+    # 226 MiB of the 256 MiB default with the pick's tables
+    assert (method, kw["subdivisions"], kw["theta_bins"], kw["pick"]) == ("lut", 1, 512, True)
+    # the same map in 64 MiB: 128 bins would take 68 MB with the pick, 58 MB without it
+    assert choose_ray_caster(big, 3.5, 64 * 2**20)[1]["theta_bins"] == 64
+    assert choose_ray_caster(big, 3.5, 64 * 2**20, pick=False)[1]["theta_bins"] == 128
     small = choose_ray_caster(tb3, 3.5, 8 * 2**20)[1]
     assert (small["subdivisions"], small["theta_bins"]) == (1, 256)
     assert choose_ray_caster(tb3, 3.5, 2**20) == ("march", {})

@@ -19,8 +19,8 @@ Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors
   across the ray. Its ``accuracy`` (share of a fixed-seed sample of rays within one cell of
   the exact traversal) is measured at build and cached with it.
 - ``"auto"``: ``choose_ray_caster`` picks the most accurate table layout that fits the memory
-  budget (256 MiB by default) and a build of at most MAX_BUILD_WORK, with the pick
-  (pick.py) when the table stays small enough for the CPU caches, else "march".
+  budget (256 MiB by default) and a build of at most MAX_BUILD_WORK, read with the pick
+  (pick.py), else "march".
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ __all__ = [
     "AUTO_LAYOUTS",
     "DEFAULT_MEMORY_BUDGET",
     "MAX_BUILD_WORK",
-    "PICK_MAX_BYTES",
     "ExactRayCaster",
     "LutRayCaster",
     "MarchRayCaster",
@@ -71,10 +70,6 @@ AUTO_LAYOUTS = ((2, 1024), (2, 512), (1, 512), (1, 256), (1, 128), (1, 64))
 # docs/estimator-maps-sensors.md); a 50 m lidar on the same map would be 14× that, so "auto"
 # gives it fewer bins or "march".
 MAX_BUILD_WORK = 7.0e9
-# The pick reads up to nine table rows per pose instead of one: beyond what the CPU caches
-# hold, those reads miss (the 1000 × 1000 office, 226 MiB: 3.3 against 23 M rays/s without
-# it, same run); within it the pick costs nothing measurable (TurtleBot3 World, 51 MiB).
-PICK_MAX_BYTES = 64 * 2**20
 
 
 def choose_ray_caster(
@@ -83,7 +78,7 @@ def choose_ray_caster(
     memory_budget_bytes: int = DEFAULT_MEMORY_BUDGET,
     *,
     unknown_is_obstacle: bool = True,
-    pick: bool | None = None,
+    pick: bool = True,
 ) -> tuple[str, dict[str, Any]]:
     """The "auto" rule: (method, keywords) for make_ray_caster.
 
@@ -91,10 +86,11 @@ def choose_ray_caster(
     table fits memory_budget_bytes (lut_bytes: entries of entry_bits_for, the sub-cell index
     and, with the pick, its tables) and whose build stays within MAX_BUILD_WORK (free cells · s²
     · B · (1 + 0.37 · max_range / resolution)) gives a "lut" with those settings; if none fits, "march" (exact, no table,
-    ~50× slower). pick=None uses the pick (pick.py: read the sample closest across the ray
-    among the cell's and its neighbours') when that table stays within PICK_MAX_BYTES.
-    TurtleBot3 World (7 939 free cells) gets (2, 1024) with the pick (58 MB); a building floor
-    of 300 000-480 000 free cells at 5 cm gets (1, 512) without it (160-230 MB in 256 MiB).
+    ~50× slower). pick (default on): read the sample closest across the ray among the
+    cell's and its neighbours' (pick.py) — about twice the CPU per ray of a plain lookup for
+    2-4 points more of the rays within one cell (docs/estimator-maps-sensors.md).
+    TurtleBot3 World (7 939 free cells) gets (2, 1024) (51 MiB); a building floor of
+    300 000-450 000 free cells at 5 cm gets (1, 512) (160-230 MiB of the 256 MiB default).
     """
     free = int((~blocked_mask(grid, unknown_is_obstacle)[1:-1, 1:-1]).sum())
     bits = entry_bits_for(grid, max_range)
@@ -102,15 +98,13 @@ def choose_ray_caster(
     for s, bins in AUTO_LAYOUTS:
         if free * s * s * bins * runs_per_pattern > MAX_BUILD_WORK:
             continue
-        with_pick = lut_bytes(free, grid.data.shape, s, bins, bits, pick=True)
-        use_pick = with_pick <= PICK_MAX_BYTES if pick is None else pick
-        size = with_pick if use_pick else lut_bytes(free, grid.data.shape, s, bins, bits)
+        size = lut_bytes(free, grid.data.shape, s, bins, bits, pick=pick)
         if size <= memory_budget_bytes:
             return "lut", {
                 "subdivisions": s,
                 "theta_bins": bins,
                 "entry_bits": bits,
-                "pick": use_pick,
+                "pick": pick,
                 "max_bytes": memory_budget_bytes,
             }
     return "march", {}
@@ -129,8 +123,8 @@ def make_ray_caster(
 
     kw: unknown_is_obstacle (all methods); theta_bins, subdivisions, max_bytes, entry_bits,
     pick, cache_dir, use_cache ("lut"; "auto" passes cache_dir and use_cache on to its table).
-    memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB); so is
-    pick=None (a bool forces the pick on or off in "auto", see choose_ray_caster).
+    memory_budget_bytes is used by "auto" only ("lut" has its own max_bytes, 64 MiB); "auto"
+    takes pick (default True; False: twice the speed, fewer rays within one cell).
     """
     if method == "auto":
         chosen, settings = choose_ray_caster(
@@ -138,7 +132,7 @@ def make_ray_caster(
             max_range,
             memory_budget_bytes,
             unknown_is_obstacle=kw.get("unknown_is_obstacle", True),
-            pick=kw.pop("pick", None),
+            pick=kw.pop("pick", True),
         )
         if chosen == "lut":
             return LutRayCaster(grid, max_range, **{**kw, **settings})
