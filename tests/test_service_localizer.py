@@ -301,3 +301,28 @@ def test_deskewing_keeps_a_fast_spinning_robot_localized(world_map: object, desk
         assert rms_pos < 0.02 and rms_yaw < math.radians(1.0)
     else:
         assert rms_pos > 0.02 or rms_yaw > math.radians(1.0)
+
+
+def test_mcl_settings_steer_the_cycle_the_localizer_runs(world_map: object) -> None:
+    """[mcl] update_min_d reaches the one cycle: 2 cm per scan with a 5 cm gate weights the
+    first scan, then every third (6 cm); without still_roughening a robot standing still
+    unconverged waits instead of searching."""
+    caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
+    cfg = MCLConfig(particles=300, seed=2, update_min_d=0.05, still_roughening=(0.0, 0.0, 0.0))
+    loc = Localizer(
+        world_map,
+        laser_pose=LASER,
+        range_min=0.12,
+        range_max=3.5,  # type: ignore[arg-type]
+        config=cfg,
+        caster=caster,
+    )
+    assert loc.mcl.config is cfg
+    loc.initialize_pose((-2.0, -0.5, 0.0))
+    weighted = []
+    for i in range(7):
+        ranges, angles = _scan_at(caster, (-2.0 + 0.02 * i, -0.5, 0.0))
+        weighted.append(loc.scan_update(0.2 * i, (0.02 * i, 0.0, 0.0), ranges, angles).weighted)
+    assert weighted == [True, False, False, True, False, False, True]
+    still = [loc.scan_update(2.0 + i, (0.12, 0.0, 0.0), ranges, angles).weighted for i in range(3)]
+    assert still == [False, False, False] and loc.searching_scans == 0
