@@ -177,7 +177,11 @@ def test_without_teleop_the_page_says_so_and_the_bridge_refuses_cmd_vel(tmp_path
             "tb3view.ws.send(JSON.stringify({t: 'cmd_vel', ns: 'tb3', linear: 0.2, angular: 0}))"
         )
         wait_js(page, "tb3view.refused.some(r => r.includes('teleop is off'))", 5, "the refusal")
-        assert _moved(before, _truth(page)) > 0.0  # the patrol still drives it
+        # the patrol drives it, and the page's marker follows the emulated robot
+        x0, y0 = before["x"], before["y"]
+        wait_js(page, f"Math.hypot(tb3view.robots.tb3.truth.x - {x0}, tb3view.robots.tb3.truth.y - {y0}) > 0.3", 30, "the patrol driving")  # fmt: skip
+        wait_js(page, f"Math.hypot(tb3view.markers.tb3.wx - {x0}, tb3view.markers.tb3.wy - {y0}) > 0.3", 5, "the marker following")  # fmt: skip
+        assert _moved(page.evaluate("tb3view.robots.tb3.pose"), _truth(page)) < 0.3
 
 
 class _NoCommands:

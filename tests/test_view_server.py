@@ -192,3 +192,16 @@ async def test_robots_come_and_go_with_their_liveliness_tokens(hub: Any) -> None
         assert pose["ns"] == "fleet/tb3_2" and pose["d"]["seq"] == 7
         h.call(h.feed.robot, "fleet/tb3_2", False)  # its token went away
         await _read_until(ws, lambda m: m["t"] == "robots" and m["robots"] == ["tb3"], 5)
+
+
+async def test_a_websocket_from_another_site_is_refused(hub: Any) -> None:
+    h, recorder, url = hub
+    async with aiohttp.ClientSession() as session:
+        with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+            await session.ws_connect(url + "/ws", headers={"Origin": "http://example.com"})
+        assert refused.value.status == 403
+        own = url.removeprefix("http://")
+        async with session.ws_connect(url + "/ws", headers={"Origin": f"http://{own}"}) as ws:
+            await _read_until(ws, lambda m: m["t"] == "hello", 5)  # the page's own origin
+        stats = await (await session.get(url + "/stats.json")).json()
+    assert "example.com" in stats["last_refusal"]

@@ -121,6 +121,9 @@ def running(argv: list[str], env: dict[str, str]) -> Iterator[ProcessOutput]:
     out = ProcessOutput(proc)
     try:
         yield out
+    except BaseException:
+        print(f"--- output of {' '.join(argv[:4])} ...:\n{out.text()[-3000:]}")  # shown on failure
+        raise
     finally:
         proc.terminate()
         try:

@@ -27,6 +27,7 @@ import math
 import time
 from importlib import resources
 from typing import Any, Protocol
+from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
@@ -253,6 +254,14 @@ async def _close_clients(state: _State) -> None:
 
 
 async def _websocket(request: web.Request, state: _State) -> web.WebSocketResponse:
+    # A WebSocket is not bound by the browser's same-origin policy: without this check any web
+    # page open in the user's browser could connect to 127.0.0.1 and drive the robot. Browsers
+    # always send Origin; other clients (tests, scripts) may leave it out.
+    origin = request.headers.get("Origin")
+    if origin is not None and urlsplit(origin).netloc != request.host:
+        state.commands_refused += 1
+        state.last_refusal = f"WebSocket from another site refused: {origin}"[:200]
+        raise web.HTTPForbidden(text="the live view accepts WebSockets from its own page only")
     # no permessage-deflate: a scan is ~8 kB at 5 Hz, and compressing costs the host CPU
     ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_WS_MESSAGE_BYTES, compress=False)
     await ws.prepare(request)
