@@ -185,7 +185,7 @@ class FoxgloveOutput:
 
     def robot(self, ns: str) -> _Robot:
         if ns not in self.robots:
-            self.robots[ns] = _Robot(self, ns, own=(ns == self.own or not self.robots))
+            self.robots[ns] = _Robot(self, ns, own=ns == self.own)
         return self.robots[ns]
 
     def on_message(self, msg: Message) -> None:
