@@ -88,12 +88,10 @@ HAND = [
 ]
 
 
-def _lut_tol(grid: OccupancyGrid, max_range: float, off_centre: bool) -> float:
-    """Half a table entry's step (uint8 here: entry_bits_for), or a cell off a cell centre."""
-    step = (max_range + 2 * grid.resolution) / (
-        255 if entry_bits_for(grid, max_range) == 8 else 65535
-    )
-    return grid.resolution if off_centre else step / 2 + 1e-9
+def _lut_tol(grid: OccupancyGrid, max_range: float, off_centre: bool, bits: int = 16) -> float:
+    """Half a table entry's step ("lut" defaults to uint16), or a cell off a cell centre."""
+    step = (max_range + 2 * grid.resolution) / (255 if bits == 8 else 65535)
+    return grid.resolution if off_centre else max(1e-4, step / 2 + 1e-9)
 
 
 @pytest.mark.parametrize("method", ["reference", *METHODS])
@@ -181,9 +179,13 @@ def test_lut_memory_bound_and_bins(
         tb3, 3.5, "lut", max_bytes=4 * 2**20, cache_dir=tmp_path, theta_bins=1024
     )
     assert isinstance(small, LutRayCaster)
-    # 2 × 2 sub-cells do not fit in 4 MiB; whole cells do once the bins are halved to 256:
-    # (7939 + 1) × 256 × 1 B (uint8) + the 386² int32 index = 2.6 MB
-    assert (small.theta_bins, small.subdivisions, small.entry_bits) == (256, 1, 8)
+    # 2 × 2 sub-cells do not fit in 4 MiB; whole cells do once the bins are halved to 128:
+    # (7939 + 1) × 128 × 2 B + the 386² int32 index = 2.6 MB
+    assert (small.theta_bins, small.subdivisions, small.entry_bits) == (128, 1, 16)
+    eight = make_ray_caster(tb3, 3.5, "lut", max_bytes=4 * 2**20, cache_dir=tmp_path, entry_bits=8)
+    assert isinstance(eight, LutRayCaster)
+    # uint8 entries (entry_bits_for: a 14 mm step at 3.5 m) fit twice the bins
+    assert (eight.theta_bins, eight.subdivisions, entry_bits_for(tb3, 3.5)) == (256, 1, 8)
     assert small.nbytes <= 4 * 2**20
     with pytest.raises(ValueError):
         make_ray_caster(tb3, 3.5, "lut", theta_bins=1000)

@@ -13,7 +13,7 @@ Methods (choose with ``make_ray_caster``; numbers in docs/estimator-maps-sensors
 - ``"march"``: ray marching on the Euclidean distance transform (range_libc's RM, §3.1),
   with a conservative step, so it is exact too (equal to the traversal up to 1e-6 cells).
 - ``"lut"``: a precomputed table over free sub-cells × θ bins (§3.3), exact at sub-cell
-  centres and bin headings (built by sweeps, sweep.py), uint8 where the range allows, cached
+  centres and bin headings (built by sweeps, sweep.py), uint16 or uint8 entries, cached
   on disk keyed by the map's hash. A lookup is read at the sub-cell centre and corrected for
   the pose's offset along the ray; the residual error comes from the θ bin and the offset
   across the ray. Its ``accuracy`` (share of a fixed-seed sample of rays within one cell of

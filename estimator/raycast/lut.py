@@ -86,8 +86,9 @@ class LutRayCaster(RayCaster):
         z*(p, φ) ≈ T[c, round(φ / Δθ)] − (p − p_c)·d
     i.e. the table ray is slid to start where p's ray starts; what remains is the offset
     across the ray (≤ √2/2 sub-cell) and the θ bin (≤ Δθ/2). Table: uint8 or uint16
-    (K·s² + 1, B) for K free (non-blocked) cells and B θ bins (a power of two); entry_bits=None
-    picks uint8 when its step is ≤ half a cell (entry_bits_for). subdivisions=None picks s = 2
+    (K·s² + 1, B) for K free (non-blocked) cells and B θ bins (a power of two); entry_bits 16
+    (the default, as the table always was) or 8, None: 8 when its step is ≤ half a cell
+    (entry_bits_for, what "auto" passes). subdivisions=None picks s = 2
     when that fits max_bytes with theta_bins bins, else s = 1 with theta_bins halved until it
     fits. The table is exact at sub-cell centres and bin headings (built by sweep.py, one
     traversal pattern per sub-cell position and bin for all cells at once).
@@ -108,7 +109,7 @@ class LutRayCaster(RayCaster):
         theta_bins: int = 512,
         subdivisions: int | None = None,
         max_bytes: int = 64 * 2**20,
-        entry_bits: int | None = None,
+        entry_bits: int | None = 16,
         pick: bool = False,
         cache_dir: Path | str | None = None,
         use_cache: bool = True,
