@@ -49,7 +49,7 @@ function robot(ns) {
 function connect() {
   const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
   S.ws = ws;
-  ws.onopen = () => { S.connected = true; conn(); };
+  ws.onopen = () => { S.connected = S.everConnected = true; conn(); };
   ws.onclose = () => {
     S.connected = false; conn();
     setTimeout(connect, 1000);
@@ -64,7 +64,7 @@ function connect() {
 
 function conn() {
   const el = $("conn");
-  el.textContent = S.connected ? "live" : "disconnected, retrying…";
+  el.textContent = S.connected ? "live" : S.everConnected ? "disconnected, retrying…" : "connecting…";
   el.className = "conn " + (S.connected ? "on" : "off");
 }
 
