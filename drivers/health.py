@@ -1,7 +1,7 @@
 """Health figures every device driver reports the same way: backoff, rate, stall, percentiles.
 
 One policy each, shared by the wheel sources (drivers/wheels/), the lidars
-(drivers/lidar_link.py) and the bridge service:
+(drivers/serial_lidar.py) and the bridge service:
 
 - :class:`Backoff` — the wait between reconnection attempts: 0.2 s, doubling, at most 2 s,
   back to 0.2 s once a session was established.

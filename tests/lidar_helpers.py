@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TypeVar
 
-from drivers.lidar_link import LidarCodec
+from drivers.serial_lidar import LidarCodec
 
 P = TypeVar("P")
 

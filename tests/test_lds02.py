@@ -40,7 +40,8 @@ def frames_from(
     for f in range(count):
         end = (a + 11 * STEP) % 36000
         d = dist(f) if dist else [1000 + (a // 100) % 50] * 12
-        out.append(encode_frame(2162, a, d, [200] * 12, end, (t0 + 5 * f) & 0xFFFF))
+        stamp_ms = round(t0 + f * 12 / 2.3)  # the frame's last point, 12 samples at 2.3 kHz apart
+        out.append(encode_frame(2162, a, d, [200] * 12, end, stamp_ms & 0xFFFF))
         a = (a + 12 * STEP) % 36000
     return out
 

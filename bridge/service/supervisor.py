@@ -2,7 +2,7 @@
 group that shuts down in order.
 
 The drivers already reconnect on their own when a port vanishes or a device goes silent
-(drivers/wheels/supervised.py, drivers/lidar_link.py). What is left for the service is a driver
+(drivers/wheels/supervised.py, drivers/serial_lidar.py). What is left for the service is a driver
 whose ``run()`` itself fails (a bug, an unexpected exception): :class:`Supervised` builds a
 fresh driver and starts it again after 0.5, 1, 2 ... 30 s, counts the restarts, and keeps the
 reason for ``NS/status``. Errors listed as ``fatal`` (the device on the port is the wrong

@@ -1,4 +1,4 @@
-"""The asyncio side of a serial lidar: open, read, feed the codec, recover, report.
+"""The serial lidar driver base: open the port, read, feed the codec, recover, report (asyncio).
 
 Shared by the LDS-01 and LDS-02 drivers, which plug in their codec, their revolution
 assembler and their commands. The supervision is the same for both: a port that is missing
@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any, Protocol, TypeVar
 
+from drivers.clock import DeviceClock
 from drivers.health import Backoff, RateEstimator
 from drivers.scan import Scan
 from drivers.serial_io import SerialLink, SerialLinkError, open_serial
@@ -43,7 +44,10 @@ class LidarCodec(Protocol[_PacketT_co]):
 
 
 class LidarAssembler(Protocol[_PacketT_contra]):
-    """Packets with their arrival times → completed revolutions (sans-I/O)."""
+    """Packets with their arrival times → completed revolutions stamped by the sensor's own
+    time through ``clock`` (drivers/clock.py; sans-I/O)."""
+
+    clock: DeviceClock
 
     def add(self, packet: _PacketT_contra, t: float) -> list[Scan]: ...
     def flush(self) -> list[Scan]: ...

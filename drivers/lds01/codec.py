@@ -1,4 +1,4 @@
-"""LDS-01 (HLS-LFCD2): sans-I/O packet codec, revolution assembler and asyncio driver.
+"""LDS-01 (HLS-LFCD2) packet codec: bytes ↔ :class:`LDS01Packet`, no I/O.
 
 Facts from docs/protocols/lds.md §1–§4 (every §N below is a section of that page). The
 sensor streams 42-byte packets at 230400 baud once it has
@@ -9,28 +9,28 @@ Sixty packets make one clockwise revolution of 360 one-degree readings.
 from __future__ import annotations
 
 import struct
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-import numpy as np
-
 from drivers.byte_stream import ByteStreamCodec
-from drivers.lidar_link import ScanCallback, SerialLidarDriver
-from drivers.scan import Scan
 
 __all__ = [
     "BAUDRATE",
     "CMD_START",
     "CMD_STOP",
     "ChecksumMode",
-    "LDS01Assembler",
     "LDS01Codec",
     "LDS01Counters",
-    "LDS01Driver",
     "LDS01Packet",
+    "NOMINAL_RPM",
+    "PACKETS_PER_REVOLUTION",
     "PACKET_SIZE",
+    "RANGE_MAX_M",
+    "RANGE_MIN_M",
+    "READINGS_PER_PACKET",
+    "READINGS_PER_REVOLUTION",
+    "SYNC",
+    "WIRE_TIME_S",
     "checksum_a",
     "encode_packet",
     "reading_angle_deg",
@@ -239,173 +239,3 @@ class LDS01Codec(ByteStreamCodec[LDS01Packet]):
             checksum=(v[21], v[22]),
             checksum_ok=v[21] == expected and v[22] == expected,
         )
-
-
-@dataclass(slots=True)
-class AssemblerCounters:
-    revolutions: int = 0  # scans emitted
-    missing_packets: int = 0  # packets absent from emitted revolutions (their readings NaN)
-    partial_revolutions: int = 0  # leading partial revolutions dropped after a (re)start
-
-
-class LDS01Assembler:
-    """Packets (with arrival times) → :class:`Scan` revolutions (sans-I/O).
-
-    A revolution ends after packet 59, or when the index wraps (a packet whose index is not
-    above the previous one), or when so much time has passed since the previous packet
-    that a whole revolution went by unseen. Missing packets leave their six beams NaN and
-    are counted; the revolution is still emitted. The first revolution after a (re)start is
-    dropped unless it starts at packet 0.
-
-    Reading k = 6n + j goes to beam 359 - k (ROS angle (359 - k)°, §3). Timing: packet n
-    is assumed to leave the sensor right after its last reading (k = 6n + 5) and to take
-    WIRE_TIME_S on the line, so each packet gives an estimate of the revolution's start;
-    arrival delays are only ever positive, so the earliest estimate is kept.
-    """
-
-    def __init__(self, *, frame_id: str = "base_scan") -> None:
-        self.frame_id = frame_id
-        self.counters = AssemblerCounters()
-        self._packets: dict[int, tuple[LDS01Packet, float]] = {}
-        self._last: tuple[int, float] | None = None
-        self._fresh = True  # no packet since (re)start
-        self._leading_partial = False
-
-    def reset(self) -> None:
-        """Forget the revolution in progress (after a reconnect)."""
-        self._packets.clear()
-        self._last = None
-        self._fresh = True
-
-    def add(self, packet: LDS01Packet, t: float) -> list[Scan]:
-        """Add a packet that arrived at epoch time ``t``; return the revolutions it completed."""
-        out: list[Scan] = []
-        if self._packets and self._starts_new_revolution(packet, t):
-            out += self._close()
-        if self._fresh:
-            self._fresh = False
-            self._leading_partial = packet.index != 0
-        self._packets[packet.index] = (packet, t)
-        self._last = (packet.index, t)
-        if packet.index == PACKETS_PER_REVOLUTION - 1:
-            out += self._close()
-        return out
-
-    def flush(self) -> list[Scan]:
-        """Emit the revolution in progress (the stream stalled); the next one starts afresh."""
-        out = self._close() if self._packets else []
-        self.reset()
-        return out
-
-    def _starts_new_revolution(self, packet: LDS01Packet, t: float) -> bool:
-        assert self._last is not None
-        last_index, last_t = self._last
-        if packet.index <= last_index:
-            return True
-        period = 60.0 / (packet.rpm if 60.0 <= packet.rpm <= 600.0 else NOMINAL_RPM)
-        expected = (packet.index - last_index) / PACKETS_PER_REVOLUTION * period
-        return t - last_t > expected + period
-
-    def _close(self) -> list[Scan]:
-        entries = sorted(self._packets.items())
-        self._packets.clear()
-        if self._leading_partial:
-            self._leading_partial = False
-            self.counters.partial_revolutions += 1
-            return []
-        self.counters.missing_packets += PACKETS_PER_REVOLUTION - len(entries)
-        self.counters.revolutions += 1
-        return [self._build(entries)]
-
-    def _build(self, entries: list[tuple[int, tuple[LDS01Packet, float]]]) -> Scan:
-        n = np.array([i for i, _ in entries])
-        ranges_mm = np.array([p.ranges_mm for _, (p, _) in entries], dtype=np.float64)
-        intens = np.array([p.intensities for _, (p, _) in entries], dtype=np.float32)
-        arrivals = np.array([t for _, (_, t) in entries])
-        speeds = np.array([p.speed for _, (p, _) in entries], dtype=np.float64)
-        mean_rpm = float(speeds.mean()) / 10.0
-        rpm = mean_rpm if mean_rpm > 0 else NOMINAL_RPM
-        k = READINGS_PER_PACKET * n[:, None] + np.arange(READINGS_PER_PACKET)  # (P, 6)
-        beams = (READINGS_PER_REVOLUTION - 1 - k).ravel()
-        ranges = np.full(READINGS_PER_REVOLUTION, np.nan, dtype=np.float32)
-        intensities = np.full(READINGS_PER_REVOLUTION, np.nan, dtype=np.float32)
-        ranges[beams] = (ranges_mm / 1000.0).ravel()
-        intensities[beams] = intens.ravel()
-        reading_dt = 60.0 / rpm / READINGS_PER_REVOLUTION
-        last_k = READINGS_PER_PACKET * n + READINGS_PER_PACKET - 1
-        stamp = float(np.min(arrivals - WIRE_TIME_S - last_k * reading_dt))
-        return Scan.from_revolution(
-            stamp=stamp,
-            rpm=rpm,
-            ranges=ranges,
-            intensities=intensities,
-            angle_min=0.0,
-            angle_increment=2 * np.pi / READINGS_PER_REVOLUTION,
-            range_min=RANGE_MIN_M,
-            range_max=RANGE_MAX_M,
-            frame_id=self.frame_id,
-            first_beam=READINGS_PER_REVOLUTION - 1,
-        )
-
-
-class LDS01Driver(SerialLidarDriver):
-    """Asyncio LDS-01 driver: ``await run()`` until ``await stop()``; scans go to ``on_scan``.
-
-    Sends 'b' on every open and again whenever no valid packet arrived for
-    ``stall_timeout_s`` (a unit that stopped, or one that missed the first 'b'); sends 'e'
-    on stop. Reconnects with backoff when the port goes away (see :meth:`status`).
-    """
-
-    codec: LDS01Codec
-    assembler: LDS01Assembler
-
-    def __init__(
-        self,
-        path: str,
-        *,
-        baudrate: int = BAUDRATE,
-        on_scan: ScanCallback | None = None,
-        checksum: ChecksumMode = "count",
-        frame_id: str = "base_scan",
-        clock: Callable[[], float] = time.time,
-        stall_timeout_s: float = 1.0,
-        backoff_s: tuple[float, float] = (0.1, 2.0),
-    ) -> None:
-        super().__init__(
-            path,
-            codec=LDS01Codec(checksum),
-            assembler=LDS01Assembler(frame_id=frame_id),
-            baudrate=baudrate,
-            on_scan=on_scan,
-            clock=clock,
-            stall_timeout_s=stall_timeout_s,
-            backoff_s=backoff_s,
-        )
-        self.start_commands = 0
-
-    def _on_open(self) -> None:
-        self._send_start()
-
-    def _on_stall(self) -> None:
-        self._send_start()
-
-    def _on_stopping(self) -> None:
-        self._write(CMD_STOP)
-
-    def _send_start(self) -> None:
-        if self._write(CMD_START):
-            self.start_commands += 1
-
-    def _protocol_status(self) -> dict[str, object]:
-        c, a = self.codec.counters, self.assembler.counters
-        return {
-            "checksum_mode": self.codec.checksum,
-            "packets": c.packets,
-            "checksum_errors": c.checksum_errors,
-            "dropped_packets": c.dropped_packets,
-            "garbage_bytes": c.garbage_bytes,
-            "overflows": c.overflows,
-            "missing_packets": a.missing_packets,
-            "partial_revolutions": a.partial_revolutions,
-            "start_commands": self.start_commands,
-        }
