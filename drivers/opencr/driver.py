@@ -35,6 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.clock import DeviceClock, unwrap_counter
 from drivers.dynamixel.errors import DynamixelError, ProtocolError
 from drivers.health import percentiles
 from drivers.odometry import unwrap_int32
@@ -123,7 +124,8 @@ class BatterySample:
 
 @dataclass(frozen=True, slots=True)
 class OpenCRSample:
-    """One 20 Hz read of the OpenCR table, stamped when the board answered."""
+    """One 20 Hz read of the OpenCR table, stamped with the board's own time of the values
+    (its ``millis`` item, mapped to host time by drivers/clock.py; docs/clock.md)."""
 
     stamp: float
     encoders: EncoderSample
@@ -190,6 +192,8 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
         self._raw_ticks: tuple[int, int] | None = None
         self._ticks = (0, 0)
         self._millis: int | None = None
+        self.device_clock = DeviceClock()  # the board's millis → host time
+        self._device_ms: int | None = None  # millis, unwrapped at 2^32
         self.firmware_version: int | None = None
         self.read_latencies_s: deque[float] = deque(maxlen=2000)
         self.heartbeats = 0
@@ -297,13 +301,25 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
         ok, data = await self._call(client.read(OPENCR_ID, READ_BLOCK_START, READ_BLOCK_LENGTH))
         if not ok or data is None:
             return
-        stamp = self._clock()  # the moment the board answered (brief: stamp on the reply)
+        arrival = self._clock()  # when we got round to the reply; the board's time says more
         self.read_latencies_s.append(asyncio.get_running_loop().time() - started)
         if len(data) != READ_BLOCK_LENGTH:
             self.counters.protocol_errors += 1
             self._note_error(ProtocolError(f"read returned {len(data)} bytes"))
             return
-        self._publish(self._make_sample(stamp, decode_block(READ_BLOCK_START, data)))
+        table = decode_block(READ_BLOCK_START, data)
+        stamp = self._device_stamp(int(table["millis"]), arrival)
+        self._publish(self._make_sample(stamp, table))
+
+    def _device_stamp(self, millis: int, arrival: float) -> float:
+        """Host time of the board's ``millis`` (the firmware refreshes the table's encoder and
+        IMU values with it): a read that waited on a busy host keeps the values' own time."""
+        step = None if self._device_ms is None else unwrap_counter(self._device_ms, millis, 1 << 32)
+        # a reboot (millis went back) restarts the count; the filter then resets itself
+        self._device_ms = (
+            millis if step is None or self._device_ms is None else self._device_ms + step
+        )
+        return self.device_clock.observe(self._device_ms / 1000.0, arrival)
 
     def _encoder_ticks(self, raw: tuple[int, int], millis: int) -> tuple[int, int]:
         """Cumulative ticks: int32 wrap-around unwrapped; a board reboot does not jump."""
@@ -374,6 +390,7 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
             "heartbeats": self.heartbeats,
             "cmd_vel_writes": self.cmd_vel_writes,
             "read_rtt_ms": percentiles(list(self.read_latencies_s)[-200:], scale=1000),
+            "device_clock": self.device_clock.status(),
         }
 
 
