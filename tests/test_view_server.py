@@ -205,3 +205,35 @@ async def test_a_websocket_from_another_site_is_refused(hub: Any) -> None:
             await _read_until(ws, lambda m: m["t"] == "hello", 5)  # the page's own origin
         stats = await (await session.get(url + "/stats.json")).json()
     assert "example.com" in stats["last_refusal"]
+
+
+def test_the_default_port_taken_means_another_port_an_asked_one_an_error() -> None:
+    import socket
+
+    from bridge.view.hub import ViewError
+
+    grid = load_map(builtin_map_path("turtlebot3_world"))
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        busy = holder.getsockname()[1]
+
+        def hub(web: str | None) -> ViewHub:
+            return ViewHub(
+                ViewSettings(web=web),
+                mode="sim",
+                grid=grid,
+                attach=lambda feed, loop: Recorder(),
+                web_default=f"127.0.0.1:{busy}",
+            )
+
+        default = hub(None)  # what sim does without --view
+        try:
+            (line,) = default.start()
+            assert f"{busy} was taken" in line and f":{busy}/" not in line
+        finally:
+            default.stop()
+        asked = hub(f"127.0.0.1:{busy}")
+        with pytest.raises(ViewError, match=f"--view 127.0.0.1:{busy}"):
+            asked.start()
+        asked.stop()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import logging
 import threading
 from collections.abc import Callable
@@ -84,6 +85,7 @@ class ViewHub:
         namespace: str = "tb3",
     ) -> None:
         web = settings.web if settings.web is not None else web_default
+        self.default_web = settings.web is None  # not asked for: another port will do
         fox = settings.foxglove
         self.web = parse_endpoint(web, WEB_DEFAULT_PORT) if web and web != "off" else None
         self.foxglove = parse_endpoint(fox, FOXGLOVE_DEFAULT_PORT) if fox and fox != "off" else None
@@ -172,10 +174,15 @@ class ViewHub:
                 runner = web.AppRunner(app, access_log=None, handle_signals=False)
                 await runner.setup()
                 host, port = self.web
+                taken = ""
                 try:
                     await web.TCPSite(runner, host, port).start()
                 except OSError as exc:
-                    raise ViewError(f"--view {host}:{port}: {exc.strerror or exc}") from exc
+                    if not (self.default_web and exc.errno == errno.EADDRINUSE):
+                        raise ViewError(f"--view {host}:{port}: {exc.strerror or exc}") from exc
+                    # the default port is another program's (another sim, often): any free one
+                    await web.TCPSite(runner, host, 0).start()
+                    taken = f"; {port} was taken"
                 bound = runner.addresses[0][1] if runner.addresses else port
                 shown = f"[{host}]" if ":" in host else host
                 teleop = (
@@ -183,7 +190,7 @@ class ViewHub:
                 )
                 if self.mode == "replay":
                     teleop = "pause, step and speed on the page"
-                self.lines.append(f"live view: http://{shown}:{bound}/  ({teleop})")
+                self.lines.append(f"live view: http://{shown}:{bound}/  ({teleop}{taken})")
             if self.foxglove is not None:
                 from bridge.view.foxglove import FoxgloveOutput
 
