@@ -146,7 +146,20 @@ def service_line(status: dict[str, Any]) -> str:
     source = status["estimator"]["pose_source"] or "-"
     parts.append(f"pose {where} {pose['rate_hz']:3.1f} Hz {source}")
     parts.append(f"latency {fmt_ms(pose['latency_ms']['p50'])} ms")
+    if (shown := overload_note(status)) is not None:
+        parts.append(shown)
     return " | ".join(parts)
+
+
+def overload_note(status: dict[str, Any]) -> str | None:
+    """``OVERLOADED queue 2, 14 dropped, lag 180 ms`` while the bridge is behind (docs/overload.md)."""
+    o = status.get("overload")
+    if not o or not o.get("overloaded"):
+        return None
+    return (
+        f"OVERLOADED queue {o['queue_depth']}, {o['dropped_revolutions']} dropped, "
+        f"lag {o['loop_lag_max_recent_ms']:.0f} ms"
+    )
 
 
 async def _print_status(service: BridgeService, printer: StatusPrinter, period: float) -> None:

@@ -8,8 +8,15 @@ the revolution's last packet arrived; the odometry pose at the middle of the rev
 from :class:`~bridge.service.localizer.OdometryHistory`, with the odometry's twist over the
 revolution to deskew it (``estimator.deskew``); the job goes to the estimator thread (a
 single-worker executor, so heartbeats and serial reads on the loop never wait for it); the
-result is published as ``NS/pose`` and the time from the last byte to the put is recorded.
-While no scan arrives for :data:`LIDAR_DOWN_S`, poses come from odometry alone.
+result is published as ``NS/pose`` and the time from the revolution's last reading (the
+sensor's own time, docs/clock.md) to the put is recorded. While no scan arrives for
+:data:`LIDAR_DOWN_S`, poses come from odometry alone.
+
+Overload (docs/overload.md): when the estimator or the loop falls behind, whole
+revolutions are dropped, oldest first (at most MAX_QUEUED_SCANS wait); a revolution whose
+odometry does not cover it, or whose stamps lie in the future, is dropped rather than
+localized; the heartbeat and the cmd_vel deadman run in the wheel driver's own task and are
+never queued behind a revolution. ``status()["overload"]`` says how far behind the bridge is.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from bridge.service.localizer import (
     cov3_from_ros,
     revolution_motion,
 )
+from bridge.service.overload import OverloadMonitor
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
 from drivers.can.driver import CanWheelDriver
 from drivers.health import RateEstimator, percentiles
@@ -67,15 +75,17 @@ FATAL_DEVICE_ERRORS: tuple[type[BaseException], ...] = (
     FirmwareMismatchError,
     WrongMotorError,
 )
+MAX_FUTURE_S = 0.05  # a revolution stamped later than this after its arrival is mistimed
 LIDAR_DOWN_S = 0.6  # three missed LDS-01 revolutions: switch to odometry-only poses
 FALLBACK_PERIOD_S = 0.2  # odometry-only poses at the scan rate
 MAX_QUEUED_SCANS = 2  # more waiting than this: the estimator is behind, drop the oldest
 # A revolution is localized with odometry that covers it: when the newest odometry sample is
 # older than its last reading by more than ODOM_GAP_S (two 20 Hz OpenCR periods, so a normal
 # run never waits), the estimator waits for the next sample, up to ODOM_WAIT_S after the
-# revolution's last byte, instead of extrapolating the robot's pose across a stalled wheel
+# estimator took the revolution, instead of extrapolating the robot's pose across a stalled wheel
 # source (a loaded machine can hold the OpenCR poll back for half a second: a burger
 # spinning at 2.8 rad/s turns 80° in that time, and a frozen odometry pose would lose it).
+# A revolution still not covered after the wait is dropped (counted), never localized.
 ODOM_GAP_S = 0.1
 ODOM_WAIT_S = 0.3
 ODOM_DOWN_S = 1.0  # no odometry for this long: the wheel source is down, nothing to wait for
@@ -88,13 +98,13 @@ class PoseEvent:
 
     result: PoseResult
     seq: int
-    latency_ms: float | None  # last byte of the revolution → pose put; None for odometry-only
+    latency_ms: float | None  # last reading of the revolution → pose put; None for odometry-only
 
 
 @dataclass(frozen=True, slots=True)
 class _ScanJob:
     scan: Scan
-    t_last_byte: float
+    t_last_byte: float  # the revolution's last reading, in the sensor's time (docs/clock.md)
     stamp: float  # the middle of the revolution: the pose the scan is most representative of
     received: float  # time.monotonic() at the hand-off
 
@@ -131,8 +141,9 @@ class BridgeService:
         self.last_pose: PoseResult | None = None
         self.poses_published = 0
         self.scans_dropped = 0
-        self.odometry_waits_expired = 0  # revolutions localized on odometry that did not cover them
+        self.odometry_waits_expired = 0  # revolutions dropped: odometry did not cover them in time
         self.scans_received = 0
+        self.overload = OverloadMonitor()  # drops by cause, loop lag, revolutions per second
         self._jobs: asyncio.Queue[_ScanJob] = asyncio.Queue()
         self._busy = False
         self._started = time.monotonic()
@@ -206,14 +217,20 @@ class BridgeService:
             self.io.publish_odom(sample.stamp, sample.x, sample.y, sample.yaw, sample.v, sample.w)
 
     def _on_scan(self, scan: Scan) -> None:
-        t_last_byte = self.clock()  # the driver calls us as the revolution's last packet arrives
-        self._last_scan = time.monotonic()
+        arrival = self.clock()  # the driver calls us as the revolution's last packet is read
+        now = time.monotonic()
+        self._last_scan = now
         self.scans_received += 1
+        self.overload.revolution(scan.stamp)
+        if scan.stamp_end - arrival > MAX_FUTURE_S:  # the sensor's time line is off: no pose
+            self.overload.drop("mistimed")
+            return
         stamp = 0.5 * (scan.stamp + scan.stamp_end)
-        if self._jobs.qsize() >= MAX_QUEUED_SCANS:
+        if self._jobs.qsize() >= MAX_QUEUED_SCANS:  # behind: shed the oldest revolution
             self._jobs.get_nowait()
             self.scans_dropped += 1
-        self._jobs.put_nowait(_ScanJob(scan, t_last_byte, stamp, time.monotonic()))
+            self.overload.drop("queue_full")
+        self._jobs.put_nowait(_ScanJob(scan, scan.stamp_end, stamp, now))
         if self.io is not None and self._loop is not None:
             self._loop.call_soon(
                 self.io.publish_scan, scan
@@ -221,16 +238,19 @@ class BridgeService:
 
     async def _odometry_for(
         self, job: _ScanJob
-    ) -> tuple[tuple[float, float, float], RevolutionMotion | None]:
+    ) -> tuple[tuple[float, float, float], RevolutionMotion | None] | None:
         """The odometry pose at the job's stamp and (``estimator.deskew``) the motion during
-        its revolution, once odometry covers the revolution (ODOM_GAP_S, ODOM_WAIT_S)."""
+        its revolution, once odometry covers the revolution (ODOM_GAP_S, ODOM_WAIT_S); None
+        (the revolution is dropped, counted) when it still does not after the wait."""
         end = job.scan.stamp_end
+        waiting_since = time.monotonic()
         while (latest := self.odometry.latest) is not None and end - latest.stamp > ODOM_GAP_S:
             if self.clock() - latest.stamp > ODOM_DOWN_S:
-                break
-            if time.monotonic() - job.received > ODOM_WAIT_S:
+                break  # the wheel source is down: nothing to wait for (docs/bridge.md)
+            if time.monotonic() - waiting_since > ODOM_WAIT_S:
                 self.odometry_waits_expired += 1
-                break
+                self.overload.drop("stale_odometry")
+                return None
             await asyncio.sleep(0.01)
         latest = self.odometry.latest
         odom = self.odometry.at(job.stamp) or (
@@ -343,7 +363,10 @@ class BridgeService:
             with_particles = now - self._last_particles >= 1.0 / self.config.estimator.particles_hz
             if with_particles:
                 self._last_particles = now
-            odom, motion = await self._odometry_for(job)
+            timed = await self._odometry_for(job)
+            if timed is None:
+                continue
+            odom, motion = timed
             if self.recording is not None:  # what the estimator takes, for an exact replay
                 model = self.model
                 offset = model.lidar_offset_x_m if model is not None else None
@@ -450,6 +473,7 @@ class BridgeService:
                 "scans_received": self.scans_received,
                 "scans_dropped": self.scans_dropped,
                 "odometry_waits_expired": self.odometry_waits_expired,
+                "revolutions_hz": self.overload.revolutions_hz(),
                 "deskew": self.config.estimator.deskew,
                 # what make_ray_caster(..., "auto") chose, with its accuracy_within_one_cell
                 "ray_caster": self._caster.describe() if self._caster is not None else None,
@@ -463,6 +487,7 @@ class BridgeService:
                 if last
                 else None,
             },
+            "overload": self.overload.status(self._jobs.qsize()),
             "zenoh": self.io.status() if self.io else None,
         }
 
@@ -500,6 +525,7 @@ class BridgeService:
                     group.start("tb3-estimator-loop", self._estimator_loop()),
                     group.start("tb3-fallback", self._fallback_loop()),
                     group.start("tb3-status", self._status_loop()),
+                    group.start("tb3-loop-lag", self.overload.run()),
                 ]
                 await group.wait(stop)
                 log.info("shutting down (%s)", "a task failed" if group.failures else "stop")

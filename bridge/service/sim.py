@@ -31,6 +31,7 @@ from bridge.service.app import (
     UsageError,
     fmt_ms,
     initial_pose_command,
+    overload_note,
     run_command,
 )
 from bridge.service.core import BridgeService, PoseEvent, percentiles
@@ -155,6 +156,8 @@ def _status_line(
         f"err {100 * err:4.1f} cm {math.degrees(err_yaw):4.1f}°  "
         f"{st['pose']['rate_hz']:3.1f} Hz  latency {fmt_ms(st['pose']['latency_ms']['p50'])} ms  {source}"
     )
+    if (note := overload_note(st)) is not None:
+        line += "  " + note
     return line, doc
 
 
