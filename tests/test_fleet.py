@@ -161,3 +161,15 @@ def test_fleet_summary_names_the_worst_robot() -> None:
     }
     robots["b"]["rms_position_error_m"] = None
     assert fleet_summary(robots)["max_rms_position_error_m"] is None
+
+
+def test_the_documented_site_router_config_loads(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "fleet.md").read_text()
+    block = text.split("```json5\n", 1)[1].split("```", 1)[0]
+    conf = tmp_path / "site-router.json5"
+    conf.write_text(block)
+    cfg = router_config(
+        argparse.Namespace(listen=None), BridgeConfig(zenoh=ZenohSettings(config_file=conf))
+    )
+    rules = json.loads(cfg.get_json("downsampling"))[0]["rules"]
+    assert rules == [{"key_expr": "**/pose", "freq": 1.0}]
