@@ -73,14 +73,19 @@ def browser_page(profile: Path, width: int = 1280, height: int = 800) -> Iterato
 
 
 def wait_js(page: Any, expression: str, timeout: float, what: str) -> Any:
-    """Poll a JavaScript expression on the page until it is truthy; its value."""
+    """Poll a JavaScript expression on the page until it is truthy; its value. On a timeout
+    the message carries what the page knew of the robot (status, last commands sent)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = page.evaluate(expression)
         if value:
             return value
         time.sleep(0.1)
-    raise AssertionError(f"page never showed {what} ({expression}) in {timeout} s")
+    known = page.evaluate(
+        "JSON.stringify({status: tb3view.robots.tb3 && tb3view.robots.tb3.status,"
+        " sent: tb3view.sent.slice(-3), refused: tb3view.refused.slice(-3)})"
+    )
+    raise AssertionError(f"page never showed {what} ({expression}) in {timeout} s; page: {known}")
 
 
 class ProcessOutput:
