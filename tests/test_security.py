@@ -101,7 +101,7 @@ class _Sim:
 
     def __init__(self, workdir: Path, *args: str) -> None:
         argv = [sys.executable, "-m", "bridge.cli", "sim", "--drive", "zenoh", "--duration", "90"]
-        argv += ["--json", "--zenoh-multicast", "off", *args]
+        argv += ["--json", "--zenoh-multicast", "off", "--view", "off", *args]
         env = {**os.environ, "TMPDIR": str(workdir)}
         self.proc = subprocess.Popen(
             argv, cwd=workdir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
@@ -143,14 +143,18 @@ class _Watcher:
     def _pose(self, sample: zenoh.Sample) -> None:
         self.poses += 1
 
-    def turned_while_commanding(self, seconds: float = 1.5) -> float:
-        """Put a 1 rad/s turn every 0.1 s for ``seconds``; the yaw travelled meanwhile (rad)."""
+    def turned_while_commanding(self, seconds: float = 1.5, enough: float = math.inf) -> float:
+        """Put a 1 rad/s turn every 0.1 s for ``seconds`` (or until the robot turned ``enough``);
+        the yaw travelled meanwhile (rad)."""
         start = len(self.yaws)
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and self._turned(start) < enough:
             self.session.put("tb3/cmd_vel", json.dumps({"linear": 0.0, "angular": 1.0}))
             time.sleep(0.1)
         time.sleep(0.3)
+        return self._turned(start)
+
+    def _turned(self, start: int) -> float:
         seen = self.yaws[start:]
         return sum(
             abs(math.remainder(b - a, math.tau)) for a, b in zip(seen, seen[1:], strict=False)
@@ -176,8 +180,14 @@ def _wait_listening(sim: _Sim, endpoint: str, timeout: float = 60.0) -> None:
 def _client(config_file: Path, endpoint: str) -> zenoh.Session:
     """Open a client from docs/security/ aimed at ``endpoint``; fail fast when refused."""
     cfg = zenoh.Config.from_file(str(config_file))
+    # the file's certificate paths are relative to its folder (where a user would run it from)
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    for key in ("root_ca_certificate", "connect_private_key", "connect_certificate"):
+        if tls.get(key):
+            path = json.dumps(str(config_file.parent / tls[key]))
+            cfg.insert_json5(f"transport/link/tls/{key}", path)
     cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    cfg.insert_json5("connect/timeout_ms", "3000")
+    cfg.insert_json5("connect/timeout_ms", "10000")  # a TLS handshake on a loaded machine
     cfg.insert_json5("connect/exit_on_failure", "true")
     return zenoh.open(cfg)
 
@@ -205,7 +215,10 @@ def _check_access(sim: _Sim, endpoint: str, operator: Path, viewer: Path | None)
         wait_for_sync(
             lambda: watch.poses >= 3 and len(watch.yaws) >= 10, 60, "poses for the operator"
         )
-        assert watch.turned_while_commanding() > 0.5, "the operator could not turn the robot"
+        # a loaded machine may keep the wheel source busy for a moment: the operator's commands
+        # are obeyed as soon as it takes commands again (a refusal is counted, never queued)
+        turned = watch.turned_while_commanding(seconds=8.0, enough=0.6)
+        assert turned > 0.5, "the operator could not turn the robot"
         watch.close()
     assert sim.proc.poll() is None, "".join(sim.stderr[-20:])
 
