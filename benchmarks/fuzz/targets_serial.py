@@ -14,37 +14,20 @@ has the message's length and finite signals, and every call is counted exactly o
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
 import random
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
+from drivers import lds01, lds02
 from drivers.can.profile import CanCodec, CanProfile, CanProtocolError, crc8_j1850
 from fuzz.mutate import Field, Sample
 from fuzz.runner import Target, Violation
 
-__all__ = ["TARGETS", "lidar_module"]
+__all__ = ["TARGETS"]
 
 _RECOVERY_EVERY = 64
-
-
-def lidar_module(name: str) -> ModuleType:
-    """The module holding a lidar's codec: ``drivers.<name>`` or, once split, its codec module."""
-    for candidate in (f"drivers.{name}_codec", f"drivers.{name}.codec", f"drivers.{name}"):
-        try:
-            module = importlib.import_module(candidate)
-        except ModuleNotFoundError:
-            continue
-        if hasattr(module, f"{name.upper()}Codec"):
-            return module
-    raise ImportError(f"no codec module for {name}")
-
-
-lds01 = lidar_module("lds01")
-lds02 = lidar_module("lds02")
 
 
 # -- LDS-01 ----------------------------------------------------------------------------------
