@@ -9,8 +9,10 @@ carries readings 6n..6n+5 and is sent when its last reading is taken (plus WIRE_
 line); at ``rpm`` the sensor sends ``rpm`` packets a second (60 a revolution). So the packet
 sequence is a clock: each packet advances the sensor's time by (index step) / rpm, with the
 rpm the packet itself reports. :class:`~drivers.clock.DeviceClock` maps that time to host time
-from the arrival times (their least-delayed samples). Only a pause longer than RESYNC_GAP_S
-(the stream stopped) starts a new time line.
+from the arrival times (their least-delayed samples). After lost packets the index alone cannot
+say how many revolutions went by: the first packet after the gap is placed by its arrival
+(:meth:`LDS01Assembler._advance`). A pause longer than RESYNC_GAP_S (the stream stopped)
+starts a new time line.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ from drivers.scan import Scan
 __all__ = ["AssemblerCounters", "LDS01Assembler", "RESYNC_GAP_S"]
 
 RESYNC_GAP_S = 1.0  # no packet for this long: the stream stopped, its time line starts again
+GAP_SLACK_S = (
+    0.002  # after lost packets: the first one may have waited this much less than the best
+)
 
 
 def _packet_rate(packet: LDS01Packet) -> float:
@@ -49,6 +54,7 @@ class AssemblerCounters:
     missing_packets: int = 0  # packets absent from emitted revolutions (their readings NaN)
     partial_revolutions: int = 0  # leading partial revolutions dropped after a (re)start
     resyncs: int = 0  # pauses longer than RESYNC_GAP_S: the sensor's time line restarted
+    gaps: int = 0  # packets lost between two received ones (the time line re-anchored)
 
 
 class LDS01Assembler:
@@ -85,12 +91,11 @@ class LDS01Assembler:
             self.counters.resyncs += 1
             self.clock.reset()
             last = self._last = None
-        elif last is not None and self._packets and packet.index <= last[0]:
-            out += self._close()
         device_t = 0.0
         if last is not None:
-            step = (packet.index - last[0]) % PACKETS_PER_REVOLUTION or PACKETS_PER_REVOLUTION
-            device_t = last[1] + step / _packet_rate(packet)
+            device_t, new_revolution = self._advance(last, packet, t)
+            if new_revolution and self._packets:
+                out += self._close()
         if self._fresh:
             self._fresh = False
             self._leading_partial = packet.index != 0
@@ -100,6 +105,27 @@ class LDS01Assembler:
         if packet.index == PACKETS_PER_REVOLUTION - 1:
             out += self._close()
         return out
+
+    def _advance(
+        self, last: tuple[int, float, float], packet: LDS01Packet, t: float
+    ) -> tuple[float, bool]:
+        """(sensor time of ``packet``, whether it starts a new revolution) after ``last``.
+
+        The next index is one packet period on. After a gap (lost packets: a full PTY or UART
+        buffer drops bytes, or a unit that skipped ahead) the index cannot tell how many whole
+        revolutions went by, so the packet is taken to have waited no longer than the filter's
+        least-delayed samples (it was written after the reader had drained the backlog); a
+        wrong guess only makes it look fresher than it was, and the minimum corrects that.
+        """
+        rate = _packet_rate(packet)
+        step = (packet.index - last[0]) % PACKETS_PER_REVOLUTION or PACKETS_PER_REVOLUTION
+        device_t = last[1] + step / rate
+        if step != 1:
+            self.counters.gaps += 1
+            fresh = t - (self.clock.to_host(device_t) - device_t) - GAP_SLACK_S
+            device_t = max(device_t, fresh)
+        elapsed_packets = round((device_t - last[1]) * rate)
+        return device_t, last[0] + elapsed_packets >= PACKETS_PER_REVOLUTION
 
     def flush(self) -> list[Scan]:
         """Emit the revolution in progress (the stream stalled); the next one starts afresh."""

@@ -73,6 +73,7 @@ class LDS01Driver(SerialLidarDriver):
             "missing_packets": a.missing_packets,
             "partial_revolutions": a.partial_revolutions,
             "resyncs": a.resyncs,
+            "gaps": a.gaps,
             "device_clock": self.assembler.clock.status(),
             "start_commands": self.start_commands,
         }
