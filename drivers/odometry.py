@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 from drivers.samples import EncoderSample, OdometrySample
+from tb3_common.angles import wrap_angle
 
 __all__ = ["DiffDriveOdometry", "unwrap_int32"]
 
@@ -22,10 +23,6 @@ def unwrap_int32(previous: int, raw: int) -> int:
     if delta >= 0x80000000:
         delta -= 0x100000000
     return previous + delta
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class DiffDriveOdometry:
@@ -65,12 +62,12 @@ class DiffDriveOdometry:
         if self.use_imu and imu_yaw is not None:
             if self._imu_yaw0 is None:
                 self._imu_yaw0 = imu_yaw
-            new_yaw = _wrap(self._yaw0 + imu_yaw - self._imu_yaw0)
-            d_yaw = _wrap(new_yaw - self.yaw)
+            new_yaw = wrap_angle(self._yaw0 + imu_yaw - self._imu_yaw0)
+            d_yaw = wrap_angle(new_yaw - self.yaw)
         else:
             d_yaw = self.r * (d_right - d_left) / self.sep
         mid = self.yaw + d_yaw / 2
         self.x += ds * math.cos(mid)
         self.y += ds * math.sin(mid)
-        self.yaw = _wrap(self.yaw + d_yaw)
+        self.yaw = wrap_angle(self.yaw + d_yaw)
         return OdometrySample(sample.stamp, self.x, self.y, self.yaw, v, w)

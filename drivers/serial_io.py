@@ -4,6 +4,9 @@ A thin adapter over pyserial-asyncio-fast: bytes arrive into a buffer that the d
 codec consumes; opening errors are translated into the problems a user can act on
 (port missing, permission denied, port busy), and a device that vanishes mid-run
 (USB unplugged, emulator killed) surfaces as :class:`PortClosedError` on the next read.
+
+A port opened with a ``tap`` (a :data:`TapFactory`, e.g. drivers/rawlog.py's writer for
+``--record-raw``) hands every chunk it reads or writes to the tap as well.
 """
 
 from __future__ import annotations
@@ -25,8 +28,15 @@ __all__ = [
     "PortPermissionError",
     "SerialLink",
     "SerialLinkError",
+    "Tap",
+    "TapFactory",
     "open_serial",
 ]
+
+# tap(direction "rx" | "tx", epoch s, data): sees every chunk a link reads or writes
+Tap = Callable[[str, float, bytes], None]
+# (port path, baud rate) → the tap of a link that was just opened on that port
+TapFactory = Callable[[str, int], Tap]
 
 
 class SerialLinkError(Exception):
@@ -89,7 +99,7 @@ class SerialLink:
     (at least one), so the caller's codec sees the stream in arbitrary chunks.
     """
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, tap: Tap | None = None) -> None:
         self.path = path
         self.counters = LinkCounters()
         self._buffer = bytearray()
@@ -97,8 +107,7 @@ class SerialLink:
         self._closed_exc: SerialLinkError | None = None
         self._transport: asyncio.Transport | None = None
         self._closing_transport: asyncio.Transport | None = None
-        # Optional raw-byte tap (for `record --raw`): tap(direction "rx"|"tx", epoch_s, data)
-        self.tap: Callable[[str, float, bytes], None] | None = None
+        self.tap = tap
 
     # -- protocol callbacks -------------------------------------------------
     def _on_data(self, data: bytes) -> None:
@@ -182,17 +191,11 @@ class SerialLink:
         await self.aclose()
 
 
-# Called with every link open_serial makes (before its first byte), and the baud rate:
-# `record --raw` sets the link's tap here to record every device's bytes (bridge/logs/record.py).
-link_opened_hook: Callable[[SerialLink, int], None] | None = None
-
-
-async def open_serial(path: str, baudrate: int) -> SerialLink:
-    """Open ``path`` at ``baudrate`` (8N1, no flow control, exclusive) as a :class:`SerialLink`."""
+async def open_serial(path: str, baudrate: int, *, tap: TapFactory | None = None) -> SerialLink:
+    """Open ``path`` at ``baudrate`` (8N1, no flow control, exclusive) as a :class:`SerialLink`;
+    ``tap(path, baudrate)``, if given, makes the link's tap before its first byte."""
     loop = asyncio.get_running_loop()
-    link = SerialLink(path)
-    if link_opened_hook is not None:
-        link_opened_hook(link, baudrate)
+    link = SerialLink(path, tap(path, baudrate) if tap is not None else None)
     try:
         transport, _ = await serial_asyncio_fast.create_serial_connection(
             loop, lambda: _LinkProtocol(link), path, baudrate=baudrate, exclusive=True

@@ -24,7 +24,7 @@ from typing import Any, Protocol, TypeVar
 from drivers.clock import DeviceClock
 from drivers.health import Backoff, RateEstimator
 from drivers.scan import Scan
-from drivers.serial_io import SerialLink, SerialLinkError, open_serial
+from drivers.serial_io import SerialLink, SerialLinkError, TapFactory, open_serial
 
 __all__ = ["LidarAssembler", "LidarCodec", "ScanCallback", "SerialLidarDriver"]
 
@@ -78,6 +78,7 @@ class SerialLidarDriver:
         self.clock = clock
         self.stall_timeout_s = stall_timeout_s
         self.backoff_s = backoff_s
+        self.tap: TapFactory | None = None  # sees the port's bytes (drivers/serial_io.py)
         self.read_timeout_s = read_timeout_s
         self.latest_scan: Scan | None = None
         self._link: SerialLink | None = None
@@ -124,7 +125,7 @@ class SerialLidarDriver:
         try:
             while not self._stop.is_set():
                 try:
-                    link = await open_serial(self.path, self.baudrate)
+                    link = await open_serial(self.path, self.baudrate, tap=self.tap)
                 except SerialLinkError as exc:
                     self._note_error(exc, "open_failures")
                     await self._sleep_unless_stopped(backoff.next())

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tb3_common.angles import wrap_angle
+
 __all__ = [
     "ErrorStats",
     "RelationErrors",
@@ -26,10 +28,6 @@ __all__ = [
 ]
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def relative_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """δ = a⁻¹ ⊕ b: pose b expressed in the frame of pose a.
 
@@ -40,7 +38,7 @@ def relative_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     dx = b[..., 0] - a[..., 0]
     dy = b[..., 1] - a[..., 1]
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[..., 2] - a[..., 2])], axis=-1)
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[..., 2] - a[..., 2])], axis=-1)
 
 
 def interpolate_poses(
@@ -66,7 +64,7 @@ def interpolate_poses(
         ],
         axis=-1,
     )
-    out[:, 2] = _wrap(out[:, 2])
+    out[:, 2] = wrap_angle(out[:, 2])
     valid = (t >= stamps[0]) & (t <= stamps[-1])
     if max_gap is not None and len(stamps) > 1:
         hi = np.clip(np.searchsorted(stamps, t, side="left"), 1, len(stamps) - 1)
@@ -153,7 +151,7 @@ def relation_errors(
     estimated = relative_pose(p1[ok], p2[ok])
     error = relative_pose(rel[ok][:, 2:5], estimated)  # δ* ⊖ δ, in the frame of δ*
     trans = np.hypot(error[:, 0], error[:, 1])
-    rot = np.degrees(np.abs(_wrap(error[:, 2])))
+    rot = np.degrees(np.abs(wrap_angle(error[:, 2])))
     return RelationErrors(
         ErrorStats.of(trans),
         ErrorStats.of(rot),
@@ -185,7 +183,7 @@ def absolute_trajectory_error(
     est = np.asarray(poses, dtype=np.float64)[ok]
     gt = gt[ok]
     d = np.hypot(est[:, 0] - gt[:, 0], est[:, 1] - gt[:, 1])
-    dyaw = np.degrees(np.abs(_wrap(est[:, 2] - gt[:, 2])))
+    dyaw = np.degrees(np.abs(wrap_angle(est[:, 2] - gt[:, 2])))
     rmse = float(np.sqrt(np.mean(d**2))) if len(d) else float("nan")
     yaw_rmse = float(np.sqrt(np.mean(dyaw**2))) if len(d) else float("nan")
     return TrajectoryError(rmse, ErrorStats.of(d), yaw_rmse, ErrorStats.of(dyaw))

@@ -4,21 +4,23 @@ Used by ``python -m firmware_sim`` when given a Zenoh option, so a bridge in ano
 (or anyone) can compare its estimate with the truth. Payload: JSON
 ``{"stamp", "x", "y", "yaw"}`` (epoch s, m, m, rad in (-π, π]) at 25 Hz (≥ 20 Hz required).
 
-firmware_sim does not import the bridge (import direction: README, "Architecture"), so the
-few lines of Zenoh configuration live here too; the flags mean what they mean for ``tb3-bridge``.
+firmware_sim does not import the bridge (docs/architecture.md), so the Zenoh configuration and
+the payload come from :mod:`tb3_common.zenoh_shared`, which the bridge uses too; the flags mean
+what they mean for ``tb3-bridge``.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from tb3_common.zenoh_shared import encode_ground_truth, ground_truth_key
+from tb3_common.zenoh_shared import zenoh_config as _zenoh_config
 
 __all__ = ["GROUND_TRUTH_HZ", "add_arguments", "publish_ground_truth", "wanted", "zenoh_config"]
 
@@ -55,14 +57,13 @@ def wanted(args: argparse.Namespace) -> bool:
 
 
 def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    cfg = zenoh.Config.from_file(str(args.zenoh_config)) if args.zenoh_config else zenoh.Config()
-    if args.zenoh_listen:
-        cfg.insert_json5("listen/endpoints", json.dumps(args.zenoh_listen))
-    if args.zenoh_connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(args.zenoh_connect))
-    if args.zenoh_multicast is not None:
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(args.zenoh_multicast == "on"))
-    return cfg
+    multicast = None if args.zenoh_multicast is None else args.zenoh_multicast == "on"
+    return _zenoh_config(
+        args.zenoh_config,
+        listen=args.zenoh_listen or (),
+        connect=args.zenoh_connect or (),
+        multicast_scouting=multicast,
+    )
 
 
 async def publish_ground_truth(
@@ -73,15 +74,13 @@ async def publish_ground_truth(
 ) -> None:
     """Put ``ground_truth()`` = (stamp, x, y, yaw) on ``NS/sim/ground_truth`` until cancelled."""
     pub: Any = session.declare_publisher(
-        f"{namespace}/sim/ground_truth", encoding=zenoh.Encoding.APPLICATION_JSON, express=True
+        ground_truth_key(namespace), encoding=zenoh.Encoding.APPLICATION_JSON, express=True
     )
     loop = asyncio.get_running_loop()
     next_t = loop.time()
     try:
         while True:
-            stamp, x, y, yaw = ground_truth()
-            yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-            pub.put(json.dumps({"stamp": stamp, "x": x, "y": y, "yaw": yaw}, separators=(",", ":")))
+            pub.put(encode_ground_truth(*ground_truth()))
             next_t += 1.0 / rate_hz
             await asyncio.sleep(max(0.0, next_t - loop.time()))
     finally:

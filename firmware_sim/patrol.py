@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from drivers.tb3_models import TB3Model
+from tb3_common.angles import wrap_angle
 
 __all__ = ["TB3_WORLD_LOOP", "Patrol", "default_patrol", "smooth_loop"]
 
@@ -126,7 +127,7 @@ class Patrol:
         x, y, yaw = pose
         gx, gy = self.goal(x, y)
         alpha = math.atan2(gy - y, gx - x) - yaw
-        alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
+        alpha = wrap_angle(alpha)
         if abs(alpha) > math.pi / 2:  # goal behind: turn on the spot towards it
             return 0.0, math.copysign(self.max_angular, alpha)
         dist = math.hypot(gx - x, gy - y)

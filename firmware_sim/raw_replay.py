@@ -1,6 +1,6 @@
 """Play recorded device byte streams back onto PTYs (``python -m firmware_sim --replay-raw DIR``).
 
-``tb3-bridge sim|run --record-raw DIR`` (bridge/logs/record.py, RawRecorder) writes one file per
+``tb3-bridge sim|run --record-raw DIR`` (drivers/rawlog.py, RawLogWriter) writes one file per
 serial device, ``DIR/<device>.tb3raw``; this module is the other end: every file becomes a
 PTY whose symlink is ``<link dir>/<device>``, and the bytes the device sent (RAW_RX records)
 are written to it at their original pace, so a bridge can be run against a real robot's
@@ -19,12 +19,7 @@ and dropped. Two ways to pace:
 The replay starts when any client first writes to any device (the host speaks first: OpenCR
 requests, the LDS-01 'b'), or at once with ``wait_for_client=False``.
 
-File format (version 1), one file per device:
-    line 1: a JSON object and "\\n": {"format": "tb3-raw", "version": 1, "device": the port
-            path it was recorded from, "baudrate": n}
-    then records: RAW_HEADER ``<dBI`` (13 bytes, little-endian): epoch seconds (float64),
-    kind (RAW_RX 0 = device→host, RAW_TX 1 = host→device, RAW_OPEN 2 = the port was
-    (re)opened, no data), length (uint32); followed by ``length`` bytes of data.
+The file format is drivers/rawlog.py's (one file per device, every chunk with its time).
 """
 
 from __future__ import annotations
@@ -37,65 +32,16 @@ import json
 import math
 import os
 import signal
-import struct
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivers.rawlog import RAW_RX, RAW_SUFFIX, RAW_TX, read_raw
 from firmware_sim.pty import PtyDevice
 
-__all__ = [
-    "RAW_HEADER",
-    "RAW_OPEN",
-    "RAW_RX",
-    "RAW_SUFFIX",
-    "RAW_TX",
-    "RawDevice",
-    "RawReplay",
-    "add_arguments",
-    "encode_raw_header",
-    "main",
-    "read_raw",
-]
-
-RAW_HEADER = struct.Struct("<dBI")
-RAW_RX, RAW_TX, RAW_OPEN = 0, 1, 2
-RAW_SUFFIX = ".tb3raw"
-RAW_FORMAT = "tb3-raw"
-
-
-def encode_raw_header(device: str, baudrate: int) -> bytes:
-    """The first line of a raw file."""
-    doc = {"format": RAW_FORMAT, "version": 1, "device": device, "baudrate": baudrate}
-    return json.dumps(doc).encode() + b"\n"
-
-
-def read_raw(path: str | Path) -> tuple[dict[str, Any], list[tuple[float, int, bytes]]]:
-    """One raw file → (header dict, [(epoch_s, kind, data), ...]) in file order.
-
-    A record cut short at the end (recording interrupted) is dropped; a file that does not
-    start with a tb3-raw header is a ValueError.
-    """
-    blob = Path(path).read_bytes()
-    nl = blob.find(b"\n")
-    try:
-        header = json.loads(blob[:nl]) if nl > 0 else None
-    except ValueError:
-        header = None
-    if not isinstance(header, dict) or header.get("format") != RAW_FORMAT:
-        raise ValueError(f"{path}: not a {RAW_FORMAT} recording")
-    out: list[tuple[float, int, bytes]] = []
-    pos = nl + 1
-    while pos + RAW_HEADER.size <= len(blob):
-        stamp, kind, n = RAW_HEADER.unpack_from(blob, pos)
-        pos += RAW_HEADER.size
-        if pos + n > len(blob) or not math.isfinite(stamp):
-            break
-        out.append((stamp, kind, blob[pos : pos + n]))
-        pos += n
-    return header, out
+__all__ = ["RawDevice", "RawReplay", "add_arguments", "main"]
 
 
 @dataclass

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.tb3_models import TB3Model
+from tb3_common.angles import wrap_angle
 
 __all__ = ["Pose2D", "SimRobot", "WheelNoise"]
 
@@ -53,10 +54,6 @@ class WheelNoise:
         return self.alpha1 == self.alpha2 == self.alpha3 == self.alpha4 == 0.0
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def integrate_arc(pose: Pose2D, v: float, w: float, dt: float) -> Pose2D:
     """Exact pose after driving at constant (v, w) for dt seconds."""
     x, y, th = pose
@@ -67,7 +64,7 @@ def integrate_arc(pose: Pose2D, v: float, w: float, dt: float) -> Pose2D:
     return (
         x + r * (math.sin(th2) - math.sin(th)),
         y - r * (math.cos(th2) - math.cos(th)),
-        _wrap(th2),
+        wrap_angle(th2),
     )
 
 
@@ -108,7 +105,7 @@ class SimRobot:
         self._pose: Pose2D = (
             float(start_pose[0]),
             float(start_pose[1]),
-            _wrap(float(start_pose[2])),
+            wrap_angle(float(start_pose[2])),
         )
         self._cmd = (0.0, 0.0)  # commanded wheel angular velocities (rad/s), left/right
         self._actual = (0.0, 0.0)
@@ -137,7 +134,7 @@ class SimRobot:
     def teleport(self, pose: Pose2D, now: float | None = None) -> None:
         """Move the true pose instantly (kidnapped-robot tests); wheels don't notice."""
         self.advance(self.clock() if now is None else now)
-        self._pose = (pose[0], pose[1], _wrap(pose[2]))
+        self._pose = (pose[0], pose[1], wrap_angle(pose[2]))
         self._push_segment()
 
     # -- state -----------------------------------------------------------------

@@ -31,6 +31,7 @@ from estimator.raycast import RayCaster, make_ray_caster
 from firmware_sim.patrol import default_patrol
 from firmware_sim.robot import SimRobot, WheelNoise
 from firmware_sim.world import load_world
+from tb3_common.angles import wrap_angle
 
 pytestmark = pytest.mark.slow
 
@@ -51,10 +52,6 @@ GLOBAL = MCLConfig(
     alpha_slow=0.05,
     alpha_fast=0.5,
 )
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class PatrolSim:
@@ -94,7 +91,7 @@ class PatrolSim:
         d = cur[:2] - self._prev[:2]
         c, s = math.cos(self._prev[2]), math.sin(self._prev[2])
         fwd, left = c * d[0] + s * d[1], -s * d[0] + c * d[1]  # motion in the robot's frame
-        turn = _wrap(cur[2] - self._prev[2])
+        turn = wrap_angle(cur[2] - self._prev[2])
         trans = math.hypot(fwd, left)
         scale = 1.0 + self.k_trans * self.rng.standard_normal()
         fwd, left = fwd * scale, left * scale
@@ -104,7 +101,7 @@ class PatrolSim:
         )
         c, s = math.cos(self.odom[2]), math.sin(self.odom[2])
         self.odom = self.odom + [c * fwd - s * left, s * fwd + c * left, 0.0]
-        self.odom[2] = _wrap(self.odom[2] + turn)
+        self.odom[2] = wrap_angle(self.odom[2] + turn)
         self._prev = cur
 
     def teleport(self, pose: tuple[float, float, float]) -> None:
@@ -131,7 +128,7 @@ class PatrolSim:
 
     def error(self, est: PoseEstimate | PoseResult) -> tuple[float, float]:
         x, y, th = self.robot.pose
-        return math.hypot(est.x - x, est.y - y), abs(_wrap(est.yaw - th))
+        return math.hypot(est.x - x, est.y - y), abs(wrap_angle(est.yaw - th))
 
 
 @dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import math
 import subprocess
 import sys
@@ -15,17 +16,18 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-import drivers.serial_io as serial_io
 from bridge.logs.readers import read_log
-from bridge.logs.record import RawRecorder, Recorder, RecorderError
+from bridge.logs.record import Recorder, RecorderError
 from bridge.net.ros2 import typestore
 from drivers.opencr.driver import ImuSample
+from drivers.rawlog import RAW_OPEN, RAW_RX, RAW_TX, RawLogWriter, read_raw
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
-from drivers.serial_io import open_serial
+from drivers.serial_io import TapFactory, open_serial
+from drivers.wheels.dynamixel import default_client_factory
 from estimator.mcl import PoseEstimate
 from firmware_sim.pty import PtyDevice
-from firmware_sim.raw_replay import RAW_OPEN, RAW_RX, RAW_TX, RawReplay, read_raw
+from firmware_sim.raw_replay import RawReplay
 
 T0 = 1_700_000_000.25
 
@@ -125,7 +127,7 @@ def test_recorder_refuses_an_existing_path_and_ignores_late_samples(tmp_path: Pa
 
 async def _echo_session(link: Path, out_dir: Path) -> None:
     """A fake device that answers each request twice, 0.3 s apart; the host talks through
-    drivers.serial_io while a RawRecorder is installed."""
+    drivers.serial_io on a port whose tap is a RawLogWriter."""
     replies: list[bytes] = []
 
     def on_data(data: bytes) -> None:
@@ -134,8 +136,8 @@ async def _echo_session(link: Path, out_dir: Path) -> None:
     dev = PtyDevice(link, on_data)
     dev.open()
     try:
-        with RawRecorder(out_dir):
-            port = await open_serial(str(link), 115200)
+        with RawLogWriter(out_dir) as raw:
+            port = await open_serial(str(link), 115200, tap=raw.tap)
             try:
                 port.write(b"PING")
                 while not replies:
@@ -155,7 +157,6 @@ async def _echo_session(link: Path, out_dir: Path) -> None:
 async def test_raw_recording_and_replay_at_the_recorded_pace(tmp_path: Path) -> None:
     rec_dir = tmp_path / "raw"
     await _echo_session(tmp_path / "opencr", rec_dir)
-    assert serial_io.link_opened_hook is None  # uninstalled on exit
     header, records = read_raw(rec_dir / "opencr.tb3raw")
     assert header["baudrate"] == 115200 and header["device"].endswith("opencr")
     kinds = [(k, d) for _, k, d in records]
@@ -219,7 +220,7 @@ async def test_firmware_sim_replay_raw_command(tmp_path: Path) -> None:
     assert not (rec_dir / "dev").exists()  # link removed on exit
 
 
-async def _drive_opencr(path: Path, seconds: float) -> list[int]:
+async def _drive_opencr(path: Path, seconds: float, tap: TapFactory | None = None) -> list[int]:
     """Run the real OpenCR driver on ``path`` for a while; the board's millis of each sample."""
     from drivers.opencr.driver import OpenCRDriver, OpenCRSample
 
@@ -228,7 +229,8 @@ async def _drive_opencr(path: Path, seconds: float) -> list[int]:
     def on_sample(s: OpenCRSample) -> None:
         millis.append(s.millis)
 
-    driver = OpenCRDriver(str(path), on_sample=on_sample)
+    factory = functools.partial(default_client_factory, tap=tap)
+    driver = OpenCRDriver(str(path), on_sample=on_sample, client_factory=factory)
     task = asyncio.create_task(driver.run())
     await asyncio.sleep(seconds)
     await driver.stop()
@@ -244,9 +246,9 @@ async def test_opencr_driver_runs_on_recorded_bytes(tmp_path: Path) -> None:
     the recording alone: it sees the same board, sample for sample (lockstep pacing)."""
     from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 
-    with RawRecorder(tmp_path / "raw"):
+    with RawLogWriter(tmp_path / "raw") as raw:
         async with EmulatedRobot(EmulatorConfig(opencr_link=tmp_path / "opencr")):
-            recorded = await _drive_opencr(tmp_path / "opencr", 2.0)
+            recorded = await _drive_opencr(tmp_path / "opencr", 2.0, raw.tap)
     assert len(recorded) >= 10
     async with RawReplay(tmp_path / "raw", tmp_path / "links") as replay:
         replayed = await _drive_opencr(tmp_path / "links" / "opencr", 3.0)

@@ -8,22 +8,20 @@ rosbag2 directory with one MCAP file, so that ``tb3-bridge replay``, ``ros2 bag 
 Foxglove read it. Each
 message is logged at its own stamp (the time the data describes), not at its arrival.
 
-:class:`RawRecorder` records every serial link the bridge opens (drivers.serial_io's open
-hook), one file per device in a directory, in the format of :mod:`firmware_sim.raw_replay`
-(which documents the format and plays the device→host bytes back onto PTYs).
+:class:`ServiceRecording` also keeps the raw device bytes (``--record-raw DIR``): a
+:class:`drivers.rawlog.RawLogWriter` that the service hands to every serial port as its tap
+(drivers/rawlog.py documents the format; firmware_sim/raw_replay.py plays it back onto PTYs).
 """
 
 from __future__ import annotations
 
-import re
 import threading
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 
-import drivers.serial_io as serial_io
 from bridge.logs.readers import DESKEW_TYPE, ODOM_UPDATE_TOPIC, SCAN_DESKEW_TOPIC, SCAN_ODOM_TOPIC
 from bridge.net.ros2 import (
     LASER_SCAN,
@@ -37,20 +35,12 @@ from bridge.net.ros2 import (
     yaw_to_quaternion,
 )
 from drivers.opencr.driver import ImuSample
+from drivers.rawlog import RawLogWriter
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
 from estimator.mcl import PoseEstimate
-from firmware_sim.raw_replay import (
-    RAW_HEADER,
-    RAW_OPEN,
-    RAW_RX,
-    RAW_SUFFIX,
-    RAW_TX,
-    encode_raw_header,
-)
 
 __all__ = [
-    "RawRecorder",
     "Recorder",
     "RecorderError",
     "ServiceRecording",
@@ -284,82 +274,6 @@ def encode_static_transform(
     return bytes(typestore().serialize_cdr(t[TF_MESSAGE](transforms=[tf]), TF_MESSAGE))
 
 
-# -- raw device bytes ------------------------------------------------------------------------
-# One file per serial device, in the format firmware_sim.raw_replay documents and plays back.
-_KINDS = {"rx": RAW_RX, "tx": RAW_TX}
-
-
-class RawRecorder:
-    """Record the bytes of every serial link opened while it is installed.
-
-    ``with RawRecorder(dir):`` (or install()/close()) — each port gets ``dir/<name>.tb3raw``
-    (name from the port path: ``/dev/ttyACM0`` → ``ttyACM0``); a reopened port appends to the
-    same file after a RAW_OPEN record.
-    """
-
-    def __init__(self, directory: str | Path) -> None:
-        self.directory = Path(directory)
-        self._files: dict[str, IO[bytes]] = {}
-        self._names: dict[str, str] = {}
-        self.bytes: dict[str, int] = {}
-        self._installed = False
-
-    def install(self) -> RawRecorder:
-        if serial_io.link_opened_hook is not None:
-            raise RecorderError("another raw recorder is already installed")
-        self.directory.mkdir(parents=True, exist_ok=True)
-        serial_io.link_opened_hook = self._on_open
-        self._installed = True
-        return self
-
-    def _on_open(self, link: serial_io.SerialLink, baudrate: int) -> None:
-        path = str(link.path)
-        opened = [time.time()]  # the RAW_OPEN record goes out with the first byte (if any)
-
-        def tap(direction: str, stamp: float, data: bytes) -> None:
-            fh = self._file(path, baudrate)
-            if fh.closed:
-                return
-            if opened:
-                fh.write(RAW_HEADER.pack(opened.pop(), RAW_OPEN, 0))
-            fh.write(RAW_HEADER.pack(stamp, _KINDS[direction], len(data)) + data)
-            self.bytes[self._names[path]] += len(data)
-
-        link.tap = tap
-
-    def _file(self, path: str, baudrate: int) -> IO[bytes]:
-        fh = self._files.get(path)
-        if fh is None:
-            name = self._unique_name(path)
-            fh = (self.directory / (name + RAW_SUFFIX)).open("wb")
-            fh.write(encode_raw_header(path, baudrate))
-            self._files[path] = fh
-            self.bytes[name] = 0
-        return fh
-
-    def _unique_name(self, path: str) -> str:
-        base = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(path).name) or "device"
-        name, n = base, 1
-        while name in self._names.values():
-            n += 1
-            name = f"{base}-{n}"
-        self._names[path] = name
-        return name
-
-    def close(self) -> None:
-        if self._installed and serial_io.link_opened_hook == self._on_open:
-            serial_io.link_opened_hook = None
-        self._installed = False
-        for fh in self._files.values():
-            fh.close()
-
-    def __enter__(self) -> RawRecorder:
-        return self.install()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
 class ServiceRecording:
     """What ``tb3-bridge sim|run --record OUT --record-raw DIR`` records (bridge/service/core.py).
 
@@ -367,12 +281,12 @@ class ServiceRecording:
     every OpenCR cycle (its IMU), :meth:`scan` for every scan the estimator takes, with the
     time and odometry pose the estimator used, :meth:`odometry_update` for every
     odometry-only update, and :meth:`pose` (a service pose listener) for every published
-    pose; :meth:`close` at shutdown. The raw recorder is installed at
-    construction, so it sees every port the drivers open afterwards.
+    pose; :meth:`close` at shutdown. ``raw`` (with ``raw_dir``) is the tap the service gives
+    every serial port it opens.
     """
 
     def __init__(self, bag: str | Path | None, raw_dir: str | Path | None = None) -> None:
-        self.raw = RawRecorder(raw_dir).install() if raw_dir is not None else None
+        self.raw = RawLogWriter(raw_dir) if raw_dir is not None else None
         try:
             self.bag = Recorder(bag) if bag is not None else None
         except BaseException:

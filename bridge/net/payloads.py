@@ -22,6 +22,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from tb3_common.angles import wrap_angle
+from tb3_common.zenoh_shared import encode_ground_truth
+
 __all__ = [
     "MAX_ABS_ANGULAR_RAD_S",
     "MAX_ABS_LINEAR_M_S",
@@ -164,13 +167,8 @@ class ScanLike(Protocol):
 
 
 def normalize_angle(a: float) -> float:
-    """Wrap to (-π, π]."""
-    a = math.fmod(a, 2 * math.pi)
-    if a <= -math.pi:
-        a += 2 * math.pi
-    elif a > math.pi:
-        a -= 2 * math.pi
-    return a
+    """Wrap to (-π, π] (the wire's convention)."""
+    return -wrap_angle(-a)
 
 
 def _dumps(doc: Mapping[str, Any]) -> bytes:
@@ -299,13 +297,6 @@ def encode_particles(
 def encode_status(doc: Mapping[str, Any]) -> bytes:
     """``NS/status``: any JSON-able health document; non-finite floats become ``null``."""
     return _dumps(_json_safe(doc))
-
-
-def encode_ground_truth(stamp: float, x: float, y: float, yaw: float) -> bytes:
-    """``NS/sim/ground_truth``: the emulated robot's true pose (map frame)."""
-    return _dumps(
-        {"stamp": _num(stamp), "x": _num(x), "y": _num(y), "yaw": _num(normalize_angle(yaw))}
-    )
 
 
 def _json_safe(value: Any) -> Any:

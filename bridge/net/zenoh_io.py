@@ -33,6 +33,8 @@ from bridge.net import payloads
 from bridge.net.payloads import CmdVel, InboundCounters, InitialPoseCommand, PayloadError, ScanLike
 from bridge.net.rmw_zenoh import RmwZenohOutput
 from bridge.net.ros2 import BridgeOutput, Deliver, GridLike, Ros2Output
+from tb3_common.zenoh_shared import GROUND_TRUTH_SUFFIX
+from tb3_common.zenoh_shared import zenoh_config as shared_zenoh_config
 
 __all__ = [
     "Keys",
@@ -54,23 +56,15 @@ class ZenohSetupError(RuntimeError):
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     """The Zenoh config: ``settings.config_file`` if given (else Zenoh's defaults), flags on top."""
     try:
-        cfg = (
-            zenoh.Config.from_file(str(settings.config_file))
-            if settings.config_file
-            else zenoh.Config()
+        return shared_zenoh_config(
+            settings.config_file,
+            mode=settings.mode,
+            listen=settings.listen,
+            connect=settings.connect,
+            multicast_scouting=settings.multicast_scouting,
         )
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise ZenohSetupError(f"cannot read Zenoh config {settings.config_file}: {exc}") from exc
-    # insert_json5 takes JSON5 text, not Python values (§1.1)
-    if settings.mode is not None:
-        cfg.insert_json5("mode", json.dumps(settings.mode))
-    if settings.listen:
-        cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-    if settings.connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    if settings.multicast_scouting is not None:
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    return cfg
 
 
 def loopback_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
@@ -141,7 +135,7 @@ class Keys:
 
     @property
     def ground_truth(self) -> str:
-        return self._k("sim/ground_truth")
+        return self._k(GROUND_TRUTH_SUFFIX)
 
     @property
     def alive(self) -> str:

@@ -58,8 +58,10 @@ from drivers.lds02 import LDS02Driver
 from drivers.opencr.driver import FirmwareMismatchError, OpenCRDriver, WrongDeviceError
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
+from drivers.serial_io import TapFactory
 from drivers.tb3_models import TB3Model, model_by_name
 from drivers.wheels import WheelSource
+from drivers.wheels.dynamixel import default_client_factory
 from drivers.xl430.driver import WrongMotorError, XL430Driver
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig
@@ -173,6 +175,8 @@ class BridgeService:
             return CanWheelDriver(
                 d.can, model=d.model or "burger", on_odometry=on_odom, clock=self.clock
             )
+        raw = self._raw_tap()  # --record-raw: the port's bytes to the recording
+        factory = functools.partial(default_client_factory, tap=raw) if raw is not None else None
         if d.motors is not None:
             return XL430Driver(
                 d.motors,
@@ -180,6 +184,7 @@ class BridgeService:
                 model=d.model,
                 on_odometry=on_odom,
                 clock=self.clock,
+                client_factory=factory,
             )
         return OpenCRDriver(
             d.opencr,
@@ -189,7 +194,12 @@ class BridgeService:
             on_odometry=on_odom,
             on_sample=self.recording.opencr_sample if self.recording is not None else None,
             clock=self.clock,
+            client_factory=factory,
         )
+
+    def _raw_tap(self) -> TapFactory | None:
+        raw = self.recording.raw if self.recording is not None else None
+        return raw.tap if raw is not None else None
 
     def _make_lidar(self) -> LDS01Driver | LDS02Driver:
         d = self.config.devices
@@ -197,7 +207,9 @@ class BridgeService:
         kwargs: dict[str, Any] = {"on_scan": self._on_scan, "clock": self.clock}
         if d.lidar_baud is not None:
             kwargs["baudrate"] = d.lidar_baud
-        return cls(d.lidar, **kwargs)
+        lidar = cls(d.lidar, **kwargs)
+        lidar.tap = self._raw_tap()
+        return lidar
 
     @property
     def model(self) -> TB3Model | None:
@@ -465,6 +477,7 @@ class BridgeService:
             "uptime_s": round(time.monotonic() - self._started, 1),
             "command": self.config.command,
             "model": model.name if model else None,
+            "asyncio_tasks": _asyncio_tasks(),  # a soak watches this stay flat
             "devices": {"wheels": _safe_status(self.wheels), "lidar": _safe_status(self.lidar)},
             "estimator": {
                 "ready": self.localizer is not None,
@@ -588,3 +601,11 @@ def _log_failure(what: str) -> Callable[[Any], None]:
             log.error("%s failed: %s", what, exc)
 
     return done
+
+
+def _asyncio_tasks() -> int | None:
+    """Tasks alive on the running event loop (None off the loop)."""
+    try:
+        return len(asyncio.all_tasks())
+    except RuntimeError:
+        return None

@@ -29,6 +29,7 @@ from estimator.maps import OccupancyGrid
 from estimator.mcl import CycleResult, MCLConfig, MonteCarloLocalization
 from estimator.raycast import RayCaster, make_ray_caster
 from estimator.sensors import BeamModel, BeamModelParams
+from tb3_common.angles import wrap_angle
 
 __all__ = [
     "INITIAL_POSE_COVARIANCE",
@@ -52,10 +53,6 @@ MAX_EXTRAPOLATION_S = 0.25
 DEFAULT_MAX_BEAMS = 60
 _TABLE_STEP_M = 0.005  # BeamModel's default log-density table step
 _TABLE_CELLS = 1000  # at most this many steps per axis of that table
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class OdometryHistory:
@@ -94,7 +91,7 @@ class OdometryHistory:
             return (
                 newest.x + newest.v * dt * math.cos(yaw),
                 newest.y + newest.v * dt * math.sin(yaw),
-                _wrap(newest.yaw + newest.w * dt),
+                wrap_angle(newest.yaw + newest.w * dt),
             )
         after = newest
         for before in reversed(self._samples):
@@ -103,7 +100,7 @@ class OdometryHistory:
                 return (
                     before.x + f * (after.x - before.x),
                     before.y + f * (after.y - before.y),
-                    _wrap(before.yaw + f * _wrap(after.yaw - before.yaw)),
+                    wrap_angle(before.yaw + f * wrap_angle(after.yaw - before.yaw)),
                 )
             after = before
         oldest = self._samples[0]
@@ -128,7 +125,7 @@ class OdometryHistory:
             out[late, 0] = x[-1] + newest.v * dt * np.cos(heading)
             out[late, 1] = y[-1] + newest.v * dt * np.sin(heading)
             out[late, 2] = yaw[-1] + newest.w * dt
-        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        out[:, 2] = wrap_angle(out[:, 2])
         return out
 
 
@@ -162,7 +159,7 @@ def deskew(
     dx, dy = ex - rx, ey - ry
     new_r = np.where(valid, np.hypot(dx, dy), r)
     new_a = np.where(valid, np.arctan2(dy, dx) - rth, a + (sth - rth))
-    return new_r, (new_a + np.pi) % (2 * np.pi) - np.pi
+    return new_r, wrap_angle(new_a)
 
 
 def beam_time_offsets(
@@ -185,7 +182,7 @@ def revolution_twist(
     ``end`` in ``duration`` s along a circular arc (0, 0 for a non-positive duration)."""
     if not duration > 0:
         return 0.0, 0.0
-    dth = _wrap(float(end[2]) - float(start[2]))
+    dth = wrap_angle(float(end[2]) - float(start[2]))
     dx, dy = float(end[0]) - float(start[0]), float(end[1]) - float(start[1])
     heading = float(start[2]) + 0.5 * dth  # an arc's chord points along its mean heading
     forward = dx * math.cos(heading) + dy * math.sin(heading)
@@ -210,7 +207,7 @@ class RevolutionMotion:
         chord = self.v * dt * np.sinc(0.5 * dth / np.pi)
         heading = th + 0.5 * dth
         out = np.column_stack([x + chord * np.cos(heading), y + chord * np.sin(heading), th + dth])
-        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        out[:, 2] = wrap_angle(out[:, 2])
         return out
 
 

@@ -34,22 +34,20 @@ from bridge.service.app import (
     overload_note,
     run_command,
 )
-from bridge.service.core import BridgeService, PoseEvent, percentiles
+from bridge.service.core import BridgeService, PoseEvent
 from bridge.service.supervisor import NamedTask
+from drivers.health import percentiles
 from estimator.maps import builtin_map_path
 from firmware_sim.emulator import DEFAULT_START_POSE, EmulatedRobot, EmulatorConfig
 from firmware_sim.patrol import Patrol, default_patrol
 from firmware_sim.robot import SimRobot, WheelNoise
+from tb3_common.angles import wrap_angle
 
 __all__ = ["SETTLE_S", "SimTracker", "run_sim"]
 
 PATROL_PERIOD_S = 0.1  # 10 Hz commands, well inside the 0.5 s velocity deadman
 SETTLE_S = 10.0  # errors before this are convergence, not tracking: left out of the RMS
 STATUS_PERIOD_S = 0.5
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class SimTracker:
@@ -75,7 +73,7 @@ class SimTracker:
             (
                 r.stamp - self.started,
                 math.hypot(r.x - tx, r.y - ty),
-                abs(_wrap(r.yaw - tyaw)),
+                abs(wrap_angle(r.yaw - tyaw)),
                 r.source,
             )
         )

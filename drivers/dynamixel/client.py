@@ -19,7 +19,7 @@ from typing import Any
 from drivers.dynamixel import protocol as dxl
 from drivers.dynamixel.errors import DeviceTimeoutError, ProtocolError, StatusError
 from drivers.dynamixel.protocol import BROADCAST_ID, DecoderCounters, Packet, PacketDecoder
-from drivers.serial_io import SerialLink, open_serial
+from drivers.serial_io import SerialLink, TapFactory, open_serial
 
 __all__ = ["ClientCounters", "DynamixelClient", "PingInfo", "packet_timeout_s"]
 
@@ -131,9 +131,11 @@ class DynamixelClient:
         retries: int = 2,
         latency_timer_ms: float = LATENCY_TIMER_MS,
         timeout_s: float | None = None,
+        tap: TapFactory | None = None,
     ) -> DynamixelClient:
-        """Open ``path``; PortNotFoundError/PortBusyError/PortPermissionError pass through."""
-        link = await open_serial(str(path), baudrate)
+        """Open ``path``; PortNotFoundError/PortBusyError/PortPermissionError pass through.
+        ``tap``: sees the port's bytes (drivers/serial_io.py)."""
+        link = await open_serial(str(path), baudrate, tap=tap)
         return cls(
             link, baudrate, retries=retries, latency_timer_ms=latency_timer_ms, timeout_s=timeout_s
         )

@@ -16,7 +16,7 @@ from typing import Any, Generic, Protocol, TypeVar
 from drivers.dynamixel.errors import DeviceTimeoutError, DynamixelError, ProtocolError, StatusError
 from drivers.odometry import DiffDriveOdometry
 from drivers.samples import OdometrySample
-from drivers.serial_io import SerialLinkError
+from drivers.serial_io import SerialLinkError, TapFactory
 from drivers.tb3_models import MODELS, TB3Model, model_by_name
 from drivers.velocity import VelocityCommand
 from drivers.wheels.source import WheelSample
@@ -51,11 +51,15 @@ class DynamixelClientAPI(Protocol):
 ClientFactory = Callable[[str, int], Awaitable[DynamixelClientAPI]]
 
 
-async def default_client_factory(path: str, baudrate: int) -> DynamixelClientAPI:
-    """Open the project's DYNAMIXEL client on ``path``."""
+async def default_client_factory(
+    path: str, baudrate: int, *, tap: TapFactory | None = None
+) -> DynamixelClientAPI:
+    """Open the project's DYNAMIXEL client on ``path`` (``tap``: drivers/serial_io.py).
+
+    ``functools.partial(default_client_factory, tap=...)`` is the factory that records a port."""
     from drivers.dynamixel.client import DynamixelClient  # the port layer, only when used
 
-    client: DynamixelClientAPI = await DynamixelClient.open(path, baudrate)
+    client: DynamixelClientAPI = await DynamixelClient.open(path, baudrate, tap=tap)
     return client
 
 

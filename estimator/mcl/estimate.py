@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tb3_common.angles import wrap_angle
+
 from .kld import AMCL_BIN_SIZE, BIN_INDEX_OFFSET
 
 __all__ = ["PoseEstimate", "cluster_labels", "cluster_labels_reference", "estimate_pose"]
@@ -213,7 +215,7 @@ def estimate_pose(
     d = np.empty_like(p)
     d[:, 0] = p[:, 0] - _wsum(w, p[:, 0])
     d[:, 1] = p[:, 1] - _wsum(w, p[:, 1])
-    d[:, 2] = (p[:, 2] - mean_yaw + math.pi) % (2 * math.pi) - math.pi
+    d[:, 2] = wrap_angle(p[:, 2] - mean_yaw)
     cov = np.einsum("mi,mj->ij", d * w[:, None], d)
     return PoseEstimate(
         x=x,

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tb3_common.angles import wrap_angle
+
 from ..maps import FeatureMap
 from ..sensors.landmark import landmark_log_likelihood
 
@@ -50,7 +52,7 @@ class LandmarkSensorModel:
         f = np.column_stack(
             [
                 r[seen] + sr * rng.standard_normal(seen.size),
-                (phi + sp * rng.standard_normal(seen.size) + np.pi) % (2 * np.pi) - np.pi,
+                wrap_angle(phi + sp * rng.standard_normal(seen.size)),
                 self.feature_map.signatures[seen] + ss * rng.standard_normal(seen.size),
             ]
         )

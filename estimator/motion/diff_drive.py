@@ -160,7 +160,7 @@ def sample_diff_drive_reference(
         x2 = x + r / 2 * (ul_hat + ur_hat) * math.cos(th) * dt
         y2 = y + r / 2 * (ul_hat + ur_hat) * math.sin(th) * dt
         th2 = th + r / big_l * (ur_hat - ul_hat) * dt  # physical sign (module doc)
-        out[m] = (x2, y2, (th2 + math.pi) % (2 * math.pi) - math.pi)
+        out[m] = (x2, y2, wrap_angle(th2))
     return out
 
 

@@ -13,14 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from tb3_common.angles import wrap_angle
+
 __all__ = ["angle_diff", "log_prob", "prob", "sample", "sample_normal_book", "wrap_angle"]
 
 _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
-
-
-def wrap_angle(a: Any) -> Any:
-    """Angle(s) wrapped into [−π, π)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def angle_diff(a: Any, b: Any) -> Any:

@@ -139,16 +139,13 @@ def sample_motion_model_odometry_reference(
     a1, a2, a3, a4 = _alphas4(alphas)
     (xb, yb, thb), (xb2, yb2, thb2) = (tuple(map(float, p)) for p in u)
     d_trans = math.hypot(xb2 - xb, yb2 - yb)
-    d_rot1 = (math.atan2(yb2 - yb, xb2 - xb) - thb + math.pi) % (2 * math.pi) - math.pi
+    d_rot1 = wrap_angle(math.atan2(yb2 - yb, xb2 - xb) - thb)
     if guards and d_trans < MIN_TRANS_FOR_ROT1_M:
         d_rot1 = 0.0
-    d_rot2 = (thb2 - thb - d_rot1 + math.pi) % (2 * math.pi) - math.pi
-
-    def wrap(a: float) -> float:
-        return (a + math.pi) % (2 * math.pi) - math.pi
+    d_rot2 = wrap_angle(thb2 - thb - d_rot1)
 
     def noise_rot(d: float) -> float:
-        return min(abs(wrap(d)), abs(wrap(d - math.pi))) if guards else d
+        return min(abs(wrap_angle(d)), abs(wrap_angle(d - math.pi))) if guards else d
 
     n1, n2 = noise_rot(d_rot1), noise_rot(d_rot2)
     eps = rng.standard_normal((3, len(particles)))
@@ -161,7 +158,7 @@ def sample_motion_model_odometry_reference(
         out[m] = (
             x + trans * math.cos(th + rot1),
             y + trans * math.sin(th + rot1),
-            (th2 + math.pi) % (2 * math.pi) - math.pi,
+            wrap_angle(th2),
         )
     return out
 
@@ -198,20 +195,17 @@ def motion_model_odometry_reference(
     """Scalar loop-free reference of Table 5.5 with nav2's guards, in plain ``math``."""
     a1, a2, a3, a4 = _alphas4(alphas)
 
-    def wrap(a: float) -> float:
-        return (a + math.pi) % (2 * math.pi) - math.pi
-
     def deltas(p: Sequence[float], q: Sequence[float]) -> tuple[float, float, float]:
         trans = math.hypot(q[0] - p[0], q[1] - p[1])
         rot1 = (
             0.0
             if trans < MIN_TRANS_FOR_ROT1_M
-            else wrap(math.atan2(q[1] - p[1], q[0] - p[0]) - p[2])
+            else wrap_angle(math.atan2(q[1] - p[1], q[0] - p[0]) - p[2])
         )
-        return rot1, trans, wrap(q[2] - p[2] - rot1)
+        return rot1, trans, wrap_angle(q[2] - p[2] - rot1)
 
     def noise(d: float) -> float:
-        return min(abs(wrap(d)), abs(wrap(d - math.pi)))
+        return min(abs(wrap_angle(d)), abs(wrap_angle(d - math.pi)))
 
     def prob(a: float, b2: float) -> float:
         if b2 <= 0.0:
@@ -221,7 +215,7 @@ def motion_model_odometry_reference(
     r1, t, r2 = deltas(u[0], u[1])
     h1, ht, h2 = deltas(x_prev, x_t)
     n1, n2 = noise(h1), noise(h2)
-    p1 = prob(wrap(r1 - h1), a1 * n1**2 + a2 * ht**2)
+    p1 = prob(wrap_angle(r1 - h1), a1 * n1**2 + a2 * ht**2)
     p2 = prob(t - ht, a3 * ht**2 + a4 * (n1**2 + n2**2))
-    p3 = prob(wrap(r2 - h2), a1 * n2**2 + a2 * ht**2)
+    p3 = prob(wrap_angle(r2 - h2), a1 * n2**2 + a2 * ht**2)
     return p1 * p2 * p3

@@ -89,7 +89,7 @@ def sample_motion_model_velocity_reference(
             rad = vh / wh
             x2 = x - rad * math.sin(th) + rad * math.sin(th + wh * dt)
             y2 = y + rad * math.cos(th) - rad * math.cos(th + wh * dt)
-        th2 = (th + wh * dt + gh * dt + math.pi) % (2 * math.pi) - math.pi
+        th2 = wrap_angle(th + wh * dt + gh * dt)
         out[m] = (x2, y2, th2)
     return out
 

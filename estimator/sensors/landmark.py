@@ -17,12 +17,9 @@ from typing import Any
 import numpy as np
 
 from estimator.maps import FeatureMap
+from tb3_common.angles import wrap_angle
 
 __all__ = ["landmark_log_likelihood", "landmark_model_known_correspondence", "predict_feature"]
-
-
-def _wrap(a: Any) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _log_prob(a: Any, b2: float) -> np.ndarray:
@@ -35,7 +32,7 @@ def predict_feature(x: Any, j: int, feature_map: FeatureMap) -> np.ndarray:
     mx, my = feature_map.positions[j]
     dx, dy = mx - x[..., 0], my - x[..., 1]
     r = np.hypot(dx, dy)
-    phi = _wrap(np.arctan2(dy, dx) - x[..., 2])
+    phi = wrap_angle(np.arctan2(dy, dx) - x[..., 2])
     s = np.broadcast_to(feature_map.signatures[j], r.shape)
     return np.stack([r, phi, s], axis=-1)
 
@@ -56,7 +53,7 @@ def landmark_model_known_correspondence(
     sr, sp, ss = sigmas
     log_q = (
         _log_prob(r - pred[..., 0], sr**2)
-        + _log_prob(_wrap(phi - pred[..., 1]), sp**2)
+        + _log_prob(wrap_angle(phi - pred[..., 1]), sp**2)
         + _log_prob(s - pred[..., 2], ss**2)
     )
     return np.exp(log_q)
@@ -79,6 +76,6 @@ def landmark_log_likelihood(
             continue
         pred = predict_feature(particles, int(c), feature_map)
         out += _log_prob(r - pred[:, 0], sr**2)
-        out += _log_prob(_wrap(phi - pred[:, 1]), sp**2)
+        out += _log_prob(wrap_angle(phi - pred[:, 1]), sp**2)
         out += _log_prob(s - pred[:, 2], ss**2)
     return out
