@@ -4,6 +4,10 @@ The map format: docs/protocols/zenoh-ros2.md §5.
 
 A ray stops where it enters the first occupied cell: an exact cell traversal (Amanatides &
 Woo 1987), vectorised over all rays at once. Distances are exact to the cell boundary.
+
+This traversal is kept apart from the estimator's (estimator/raycast/traversal.py) on purpose:
+the emulated lidar is the truth the estimator is tested against, so it must not share the
+estimator's bugs.
 """
 
 from __future__ import annotations

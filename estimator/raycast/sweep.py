@@ -12,6 +12,11 @@ column): within a run the cells are consecutive, so the first blocked cell of th
 from c is read off ``free_runs`` — how many free cells follow each cell in that direction —
 with one gather per run for all cells at once. ``range_steps_reference`` is the same
 computation, one cell and one step at a time.
+
+Why this is not estimator/raycast/traversal.py's walk: that one follows one ray from one pose;
+the table needs the steps as offsets that hold for every cell at once, which a per-ray walk
+cannot give. tests/test_raycast.py checks the tables built from these patterns against
+traversal.py's ``raycast_reference``.
 """
 
 from __future__ import annotations
