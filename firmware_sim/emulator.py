@@ -63,14 +63,14 @@ class EmulatorConfig:
     wheel_noise: WheelNoise = field(default_factory=WheelNoise)
     opencr_link: Path | None = None
     motors_link: Path | None = None
-    # Lidar (lidar engineer): link, "lds01" | "lds02", noise model.
+    # Lidar: link, "lds01" | "lds02", noise model.
     lidar_link: Path | None = None
     lidar: str = "lds01"
     lidar_noise: LidarNoise = field(default_factory=LidarNoise)  # the beam model's four error types
     lidar_autostart: bool = False  # LDS-01 streams from power-up (units after Oct 2017), no 'b'
-    world: str = "turtlebot3_world"  # what the lidar senses (world engineer's load_world)
+    world: str = "turtlebot3_world"  # what the lidar senses (firmware_sim.world.load_world)
     moving_obstacles: int = 0  # seeded people walking in a geometry world ("unexpected objects")
-    can: str | None = None  # CAN encoders (CAN engineer), e.g. "virtual:tb3"
+    can: str | None = None  # CAN encoders, e.g. "virtual:tb3"
     faults: str | None = None  # FaultSpec text for the DYNAMIXEL devices, e.g. "drop=10"
 
 
