@@ -325,10 +325,6 @@ class Periodic:
         self.errors = 0
         self.ticks = 0
 
-    @property
-    def running(self) -> bool:
-        return self._handle is not None
-
     def start(self) -> None:
         if self._handle is not None:
             return

@@ -13,7 +13,6 @@ model of :mod:`firmware_sim.lidar_noise`.
 from __future__ import annotations
 
 import asyncio
-import math
 import os
 from collections.abc import Callable
 from typing import Protocol
@@ -272,7 +271,3 @@ class LDS01Sim(PacedLidarSim):
             self.revolutions += 1
             self._new_revolution(self._rev_start + 60.0 / self._rev_rpm)
         return packet
-
-    @property
-    def scan_period_s(self) -> float:
-        return 60.0 / self.rpm if self.rpm > 0 else math.inf

@@ -65,10 +65,6 @@ class LDS02Sim(PacedLidarSim):
         self._start_angle = 0  # 0.01°, of the next frame's first point
         self._frame_t0 = 0.0  # epoch time of the next frame's first point
 
-    @property
-    def scan_period_s(self) -> float:
-        return 360.0 / self.speed_deg_s
-
     def _power_up(self) -> None:
         self._power_on_t = self.clock()
         self._start_stream()

@@ -40,12 +40,6 @@ class PtyDevice:
     def is_open(self) -> bool:
         return self._master is not None
 
-    @property
-    def slave_name(self) -> str:
-        if self._slave is None:
-            raise RuntimeError("PTY is not open")
-        return os.ttyname(self._slave)
-
     def open(self) -> None:
         """Create the PTY and point the symlink at its slave side."""
         if self._master is not None:
