@@ -18,6 +18,7 @@ import numpy as np
 from estimator.maps import OccupancyGrid
 from estimator.raycast.base import RayCaster, sample_rays
 from estimator.raycast.pick import NEIGHBOURS, PICK_CLASSES, candidate_offsets, pick_table
+from estimator.raycast.pick_query import KERNEL_AVAILABLE, PickQuery
 from estimator.raycast.sweep import free_runs, range_steps, traversal_pattern
 from estimator.raycast.traversal import ExactRayCaster
 
@@ -157,7 +158,7 @@ class LutRayCaster(RayCaster):
         self.from_cache = False
         self._table, self.accuracy = self._load_or_build(cache_dir, use_cache)
         self.build_time_s = time.perf_counter() - t0
-        self._flat = self._table.ravel()
+        self._use_table(self._table)
         self.nbytes = int(self._table.nbytes + index.nbytes)
         if pick:
             self.nbytes += self._pick_nbytes
@@ -192,12 +193,29 @@ class LutRayCaster(RayCaster):
                     return table, accuracy
             except (OSError, ValueError, KeyError, TypeError, EOFError):
                 pass  # a corrupt, foreign or half-written cache entry is rebuilt and replaced
-        self._table = table = self._build()
-        self._flat = table.ravel()
+        table = self._build()
+        self._use_table(table)
         accuracy = self._measure_accuracy()
         if path is not None:
             self._save(path, table, accuracy)
         return table, accuracy
+
+    def _use_table(self, table: np.ndarray) -> None:
+        self._table = table
+        self._flat = table.ravel()
+        if self.pick:
+            self._query = PickQuery(
+                table,
+                self._quantum,
+                self._cell_row,
+                self._pick,
+                self._slide,
+                self._blocked.shape,
+                self.subdivisions,
+                self.grid.resolution,
+                self.max_range,
+            )
+            self._query.warm_up()
 
     def _build(self) -> np.ndarray:
         """T[sub-cell, bin] for every free sub-cell centre and bin heading, one sweep per pair."""
@@ -278,7 +296,9 @@ class LutRayCaster(RayCaster):
 
     def _cast_grid(self, u: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarray:
         if self.pick:
-            return self._pick_block(u, v, phi, np.zeros(1))[:, 0]
+            if KERNEL_AVAILABLE:
+                return self._query.compiled(u, v, phi, np.zeros(1))[:, 0]
+            return self._query(u, v, phi, np.zeros(1))[:, 0].astype(np.float64)
         row, ou, ov = self._cell(u, v)
         b = self.theta_bins
         k = np.rint(phi * (b / (2.0 * math.pi))).astype(np.int64) & (b - 1)
@@ -292,7 +312,7 @@ class LutRayCaster(RayCaster):
         angles = np.asarray(angles, dtype=np.float64).reshape(-1)
         block = max(1, (1 << 17) // max(1, angles.size))  # keep temporaries in the CPU cache
         if poses.shape[0] <= block:
-            return self._cast_poses_block(poses, angles)
+            return self._cast_poses_block(poses, angles).astype(np.float64, copy=False)
         out = np.empty((poses.shape[0], angles.size))
         for start in range(0, poses.shape[0], block):
             out[start : start + block] = self._cast_poses_block(
@@ -300,10 +320,52 @@ class LutRayCaster(RayCaster):
             )
         return out
 
+    def cast_poses_scaled(
+        self, poses: np.ndarray, angles: np.ndarray, scale: float, offset: float
+    ) -> np.ndarray:
+        """scale · z* + offset, (M, B) float32, for a block of poses (as cast_poses): the beam
+        model's table bins + ½ straight from the pick's query, with no pass of its own."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        angles = np.asarray(angles, dtype=np.float64).reshape(-1)
+        if not self.pick:
+            z = self._cast_poses_block(poses, angles).astype(np.float32)
+            z *= np.float32(scale)
+            z += np.float32(offset)
+            return z
+        u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
+        phi = poses[:, 2] - self.grid.origin[2]
+        return self._query(u + 1.0, v + 1.0, phi, angles, scale, offset)
+
+    def sum_table_poses(
+        self,
+        poses: np.ndarray,
+        angles: np.ndarray,
+        scale: float,
+        offset: float,
+        table: np.ndarray,
+        offsets: np.ndarray,
+    ) -> np.ndarray:
+        """(M,) Σ_j table[offsets[j] + ⌊scale · z*(pose, angle j) + offset⌋] (float64), for
+        a block of poses: the beam model's log-likelihood straight from the pick's query
+        (compiled, pick_kernel.py, when numba is installed). table: flat float32;
+        offsets: (B,) int32."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        angles = np.asarray(angles, dtype=np.float64).reshape(-1)
+        if not self.pick:
+            j = self.cast_poses_scaled(poses, angles, scale, offset).astype(np.int32)
+            j += offsets[None, :]
+            return table.take(j).sum(axis=1, dtype=np.float64)
+        u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
+        phi = poses[:, 2] - self.grid.origin[2]
+        return self._query.log_sum(u + 1.0, v + 1.0, phi, angles, scale, offset, table, offsets)
+
     def _cast_poses_block(self, poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
         u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
         if self.pick:
-            return self._pick_block(u + 1.0, v + 1.0, poses[:, 2] - self.grid.origin[2], angles)
+            phi = poses[:, 2] - self.grid.origin[2]
+            if KERNEL_AVAILABLE:
+                return self._query.compiled(u + 1.0, v + 1.0, phi, angles)
+            return self._query(u + 1.0, v + 1.0, phi, angles)
         row, ou, ov = self._cell(u + 1.0, v + 1.0)
         two_pi = 2.0 * math.pi
         phi = np.mod(poses[:, 2] - self.grid.origin[2], two_pi)
@@ -368,10 +430,11 @@ class LutRayCaster(RayCaster):
                 pass  # computed again next time
         return table
 
-    def _pick_block(
+    def _pick_block_reference(
         self, u: np.ndarray, v: np.ndarray, phi: np.ndarray, angles: np.ndarray
     ) -> np.ndarray:
-        """z* (M, B) for padded-grid points u, v (M,) at headings phi (M,) + angles (B,)."""
+        """z* (M, B) float64 for padded-grid points u, v (M,) at headings phi (M,) + angles (B,):
+        the first, plainer version of the pick's query (pick_query.py is the fast one)."""
         s2 = self.subdivisions**2
         n_cand = len(NEIGHBOURS) * s2
         b, res, q = self.theta_bins, self.grid.resolution, PICK_CLASSES

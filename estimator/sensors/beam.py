@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from estimator.maps import OccupancyGrid
-from estimator.raycast import RayCaster, make_ray_caster
+from estimator.raycast import LutRayCaster, RayCaster, make_ray_caster
 
 __all__ = [
     "BeamModel",
@@ -271,6 +271,15 @@ class _LogTable:
         j += offsets
         return self.flat.take(j)
 
+    def log_sum(self, offsets: np.ndarray, bins: np.ndarray) -> np.ndarray:
+        """Σ_beams log p per row: bins (M, B) float32 = z*/h + ½ ≥ 0, offsets (1, B) int32.
+
+        The fast form of ``lookup(...).sum(axis=1)``: the bin is floor(z*/h + ½) (a tie
+        rounds up, where np.rint rounds to even), with int32 indices."""
+        j = bins.astype(np.int32)
+        j += offsets
+        return self.flat.take(j).sum(axis=1, dtype=np.float64)
+
 
 class BeamModel:
     """p(z_t | x_t, m) of a scan for many particles, with the sensor mounted at laser_pose.
@@ -329,17 +338,39 @@ class BeamModel:
         out = np.zeros(particles.shape[0])
         if z.size == 0:
             return out
-        offsets = (
-            self._table.row_offsets(z, self.params.max_range)[None, :] if self._table else None
-        )
+        if self._table is None:
+            return beam_range_finder_model(z, self.expected_ranges(particles, a), self.params)
+        table = self._table
+        offsets = table.row_offsets(z, self.params.max_range).astype(np.int32)
+        poses = sensor_poses(particles, self.laser_pose)
         # Blocks of about 2^17 rays keep every (block, B) temporary in the CPU cache.
         block = max(1, _BLOCK_RAYS // z.size)
         for start in range(0, particles.shape[0], block):
-            z_star = self.expected_ranges(particles[start : start + block], a)
-            if self._table is None or offsets is None:
-                out[start : start + block] = beam_range_finder_model(z, z_star, self.params)
+            p = poses[start : start + block]
+            if isinstance(self.caster, LutRayCaster):  # the bins z*/h + ½ in the caster's pass
+                s = self.caster.sum_table_poses(p, a, 1.0 / table.step, 0.5, table.flat, offsets)
             else:
-                out[start : start + block] = self._table.lookup(offsets, z_star).sum(
-                    axis=1, dtype=np.float64
-                )
+                s = table.log_sum(offsets[None, :], self._bins(p, a))
+            out[start : start + block] = s
         return out
+
+    def log_likelihood_reference(
+        self, particles: np.ndarray, ranges: Any, angles: Any
+    ) -> np.ndarray:
+        """:meth:`log_likelihood` the plain way (float64 z*, np.rint bins, int64 indices):
+        the slow reference the fast path is tested against (tests/test_beam_fast.py)."""
+        z, a = self.select(ranges, angles)
+        particles = np.asarray(particles, dtype=np.float64).reshape(-1, 3)
+        if z.size == 0:
+            return np.zeros(particles.shape[0])
+        z_star = self.expected_ranges(particles, a)
+        if self._table is None:
+            return beam_range_finder_model(z, z_star, self.params)
+        offsets = self._table.row_offsets(z, self.params.max_range)[None, :]
+        return self._table.lookup(offsets, z_star).sum(axis=1, dtype=np.float64)
+
+    def _bins(self, poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """z*/h + ½ (M, B) float32 of sensor poses, h the table's step."""
+        assert self._table is not None
+        z = self.caster.cast_poses(poses, angles) * (1.0 / self._table.step) + 0.5
+        return z.astype(np.float32)
