@@ -27,6 +27,7 @@ link can drive the same motors while the OpenCR sits idle.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,7 +144,8 @@ class OpenCRSim:
         self._pre_heartbeat = 0
         self._last_v = 0.0
         self._imu_t = self.boot_time
-        self.sounds: list[int] = []
+        # the last sounds a client asked for (bounded: a client may write the item forever)
+        self.sounds: deque[int] = deque(maxlen=64)
         self.imu_calibrations = 0
         self._yaw0 = robot.pose[2]
         self._boot()

@@ -185,7 +185,7 @@ def test_firmware_callbacks() -> None:
     assert request(board, P.write(5, 7, bytes((200,)))) is not None
     # sound and IMU recalibration
     assert request(board, P.write(200, 50, b"\x02")).error == 0  # type: ignore[union-attr]
-    assert board.sounds == [2]
+    assert list(board.sounds) == [2]
     assert request(board, P.write(200, 59, b"\x01")).error == 0  # type: ignore[union-attr]
     assert board.imu_calibrations == 1 and board.get("imu_re_calibration") is False
     # cmd_vel is clamped to the firmware limits (§5: Burger 0.2108 m/s, 2.635 rad/s)
@@ -391,3 +391,10 @@ def test_full_speed_goals_reach_the_motors() -> None:
     assert board.goal_velocity == (266, 266)
     assert board.motors.left.get("goal_velocity") == board.motors.right.get("goal_velocity") == 266
     assert board.get("present_velocity_left") == 266
+
+
+def test_a_client_writing_the_sound_item_forever_keeps_memory_bounded() -> None:
+    board, _, _ = make_board()
+    for i in range(1000):
+        assert request(board, P.write(200, 50, bytes((i % 4,)))) is not None
+    assert len(board.sounds) == 64 and board.sounds[-1] == 999 % 4
