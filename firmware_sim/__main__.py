@@ -25,6 +25,7 @@ from drivers.tb3_models import MODELS
 from firmware_sim import fleet_cli, ground_truth
 from firmware_sim.dxl_slave import FaultSpec
 from firmware_sim.emulator import DEFAULT_START_POSE, EmulatedRobot, EmulatorConfig
+from firmware_sim.faults import split_faults
 from firmware_sim.fleet import EmulatedFleet
 from firmware_sim.lidar_noise import LidarNoise
 from firmware_sim.robot import WheelNoise
@@ -67,7 +68,7 @@ def _lidar_noise(text: str) -> LidarNoise:
 
 def _faults(text: str) -> str:
     try:
-        FaultSpec.parse(text)
+        FaultSpec.parse(split_faults(text)[0])
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text
@@ -177,7 +178,15 @@ def build_parser() -> argparse.ArgumentParser:
         type=_faults,
         metavar="SPEC",
         help="damage DYNAMIXEL replies on purpose, e.g. drop=10,corrupt=7,truncate=13,garbage=5[,garbage_bytes=8]: "
-        "every Nth reply dropped / CRC flipped / cut short / preceded by random bytes",
+        "every Nth reply dropped / CRC flipped / cut short / preceded by random bytes; and scheduled "
+        "windows KIND=EVERY[:FOR] s, KIND one of lidar_stall, lidar_corrupt, unplug, reboot, bus_off, "
+        "slow_lidar, time_jump (docs/firmware_sim.md, Faults)",
+    )
+    p.add_argument(
+        "--fault-log",
+        type=Path,
+        metavar="PATH",
+        help="append one JSON line per fault window start and end (t, fault, event, n, device...)",
     )
     from firmware_sim import raw_replay  # --replay-raw DIR: recorded bytes instead of emulation
 
@@ -201,6 +210,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         lidar_autostart=args.lidar_autostart,
         can=args.can,
         faults=args.faults,
+        fault_log=args.fault_log,
         world=args.map if args.map else args.world,
         moving_obstacles=args.moving_obstacles,
     )

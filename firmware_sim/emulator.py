@@ -18,6 +18,8 @@ list it in ``_BUILDERS``. A device has ``start()``, ``close()``, ``unplug()`` an
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import inspect
 import time
 from collections.abc import Callable
@@ -30,6 +32,7 @@ import numpy as np
 from drivers.tb3_models import TB3Model, model_by_name
 from firmware_sim.can_sim import CanWheelsSim
 from firmware_sim.dxl_slave import FaultSpec
+from firmware_sim.faults import FaultLog, FaultScheduler, emulator_actions, split_faults
 from firmware_sim.lds01_sim import LDS01Sim
 from firmware_sim.lds02_sim import LDS02Sim
 from firmware_sim.lidar_noise import LidarNoise
@@ -71,7 +74,10 @@ class EmulatorConfig:
     world: str = "turtlebot3_world"  # what the lidar senses (firmware_sim.world.load_world)
     moving_obstacles: int = 0  # seeded people walking in a geometry world ("unexpected objects")
     can: str | None = None  # CAN encoders, e.g. "virtual:tb3"
-    faults: str | None = None  # FaultSpec text for the DYNAMIXEL devices, e.g. "drop=10"
+    # --faults text: per-reply DYNAMIXEL faults ("drop=10") and scheduled windows
+    # ("lidar_stall=120:3"), firmware_sim.faults
+    faults: str | None = None
+    fault_log: Path | None = None  # JSON lines, one per fault window start / end
 
 
 class EmulatedRobot:
@@ -82,7 +88,11 @@ class EmulatedRobot:
     ) -> None:
         self.config = config or EmulatorConfig()
         self.model: TB3Model = model_by_name(self.config.model)
-        self.faults = FaultSpec.parse(self.config.faults)  # ValueError early on a bad spec
+        reply_faults, self.scheduled_faults, self.faults_after_s = split_faults(self.config.faults)
+        self.faults = FaultSpec.parse(reply_faults)  # ValueError early on a bad spec
+        self.fault_log: FaultLog | None = None
+        self.fault_scheduler: FaultScheduler | None = None
+        self._fault_task: asyncio.Task[None] | None = None
         self.clock = clock
         self.robot = SimRobot(
             self.model,
@@ -113,12 +123,21 @@ class EmulatedRobot:
                     continue
                 self.devices[name] = device
                 await _maybe_await(device.start())
+            if self.scheduled_faults:
+                self._start_faults()
         except BaseException:
             await self.close()
             raise
 
     async def close(self) -> None:
         """Stop every device, last started first; their links disappear."""
+        if self._fault_task is not None:
+            self._fault_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._fault_task
+            self._fault_task = None
+        if self.fault_log is not None:
+            self.fault_log.close()
         for name in reversed(list(self.devices)):
             await _maybe_await(self.devices.pop(name).close())
         self._started = False
@@ -136,6 +155,24 @@ class EmulatedRobot:
 
     def plug(self, name: str) -> None:
         self.devices[name].plug()
+
+    def _start_faults(self) -> None:
+        self.fault_log = FaultLog(self.config.fault_log, clock=self.clock)
+        self.fault_scheduler = FaultScheduler(
+            self.scheduled_faults,
+            emulator_actions(self),
+            self.fault_log,
+            seed=self.config.seed,
+            after_s=self.faults_after_s,
+        )
+        self._fault_task = asyncio.create_task(self.fault_scheduler.run(), name="tb3-sim-faults")
+
+    def new_opencr(self) -> OpenCRSim:
+        """A freshly booted board on the same link and motors (a reboot fault)."""
+        board = self._build_opencr()
+        if board is None:
+            raise RuntimeError("no OpenCR configured")
+        return board
 
     def links(self) -> dict[str, Path]:
         """Device name -> the path a client opens."""

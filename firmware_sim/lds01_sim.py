@@ -72,6 +72,7 @@ class PacedLidarSim:
         self.streaming = False
         self.units_sent = 0
         self.skipped_units = 0  # not sent because the emulator's timer ran far too late
+        self.damage: Callable[[bytes], bytes] | None = None  # fault injection (firmware_sim.faults)
         self._timer: asyncio.TimerHandle | None = None
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -99,6 +100,10 @@ class PacedLidarSim:
     def halt(self) -> None:
         """Stop streaming as a stalled unit would (fault injection); the PTY stays."""
         self._stop_stream()
+
+    def resume(self) -> None:
+        """Stream again after :meth:`halt` (the motor turns again)."""
+        self._start_stream()
 
     async def __aenter__(self) -> PacedLidarSim:
         self.start()
@@ -155,7 +160,8 @@ class PacedLidarSim:
                 self.skipped_units += 1
                 self._anchor(now)
                 break
-            self.pty.write(self._emit())
+            unit = self._emit()
+            self.pty.write(unit if self.damage is None else self.damage(unit))
             self.units_sent += 1
             sent += 1
         self._schedule()
