@@ -477,6 +477,7 @@ class BridgeService:
             "uptime_s": round(time.monotonic() - self._started, 1),
             "command": self.config.command,
             "model": model.name if model else None,
+            "asyncio_tasks": _asyncio_tasks(),  # a soak watches this stay flat
             "devices": {"wheels": _safe_status(self.wheels), "lidar": _safe_status(self.lidar)},
             "estimator": {
                 "ready": self.localizer is not None,
@@ -600,3 +601,11 @@ def _log_failure(what: str) -> Callable[[Any], None]:
             log.error("%s failed: %s", what, exc)
 
     return done
+
+
+def _asyncio_tasks() -> int | None:
+    """Tasks alive on the running event loop (None off the loop)."""
+    try:
+        return len(asyncio.all_tasks())
+    except RuntimeError:
+        return None
