@@ -230,6 +230,9 @@ def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
             while len([v for v in counter.since(0).values() if len(v) >= 5]) < n:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{mode} N={n}: not every robot posed in time")
+                for b in bridges:
+                    if b.p.poll() is not None:
+                        raise RuntimeError(f"{mode} N={n}: {b.p.args!r} exited: {b.lines[-5:]}")
                 time.sleep(0.2)
             time.sleep(2.0)  # past the start-up of the last ones
             procs = [router, *bridges, *emulators]

@@ -243,7 +243,7 @@ async def _run_fleet(shell: Shell, stacks: list[RobotStack]) -> int:
             if task is not None:
                 task.cancel()
         await asyncio.gather(lines, *([timer] if timer else []), return_exceptions=True)
-        _end_block(printer)
+        printer.end_line()
     if statuses:
         return EXIT_DEVICE if EXIT_DEVICE in statuses else EXIT_FAILURE
     _print_summary(stacks, printer, time.monotonic() - started, config.json)
@@ -269,13 +269,29 @@ async def _serve_one(shell: Shell, stack: RobotStack) -> int | None:
 
 # -- the live lines and the summary ------------------------------------------------------------
 
-_block_lines = 0  # lines of the live block on a terminal, rewritten in place
+
+class LiveBlock:
+    """One line per robot, rewritten in place on a terminal (cursor back up the block)."""
+
+    def __init__(self, printer: StatusPrinter) -> None:
+        self.printer = printer
+        self.height = 0
+
+    def show(self, lines: list[str]) -> None:
+        out = self.printer.stream
+        if self.height:
+            out.write(f"\x1b[{self.height}F")  # back to the block's first line
+        for line in lines:
+            out.write(line[:200] + "\x1b[K\n")
+        out.flush()
+        self.height = len(lines)
 
 
 async def _status_lines(stacks: list[RobotStack], printer: StatusPrinter, started: float) -> None:
     """One line per robot (JSON: one document per robot with its ``robot``)."""
     tty = printer.tty and not printer.json_lines
     period = single.STATUS_PERIOD_S if tty else 1.0 if printer.json_lines else 5.0
+    block = LiveBlock(printer)
     while True:
         await asyncio.sleep(period)
         elapsed = time.monotonic() - started
@@ -284,27 +300,10 @@ async def _status_lines(stacks: list[RobotStack], printer: StatusPrinter, starte
             for ns, _, doc in rows:
                 printer.show("", {"robot": ns, **doc})
         elif tty:
-            _redraw(printer, [f"{ns:>8}  {line}" for ns, line, _ in rows])
+            block.show([f"{ns:>8}  {line}" for ns, line, _ in rows])
         else:
             for ns, line, _ in rows:
                 printer.message(f"{ns}  {line}")
-
-
-def _redraw(printer: StatusPrinter, lines: list[str]) -> None:
-    global _block_lines
-    out = printer.stream
-    if _block_lines:
-        out.write(f"\x1b[{_block_lines}F")  # back to the block's first line
-    for line in lines:
-        out.write(line[:200] + "\x1b[K\n")
-    out.flush()
-    _block_lines = len(lines)
-
-
-def _end_block(printer: StatusPrinter) -> None:
-    global _block_lines
-    _block_lines = 0
-    printer.end_line()
 
 
 def fleet_summary(robots: dict[str, dict[str, Any]]) -> dict[str, Any]:
