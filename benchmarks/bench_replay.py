@@ -13,6 +13,7 @@ map). Set-up (reading the bag, building the map and the ray caster) is timed apa
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from dataclasses import replace
@@ -50,6 +51,7 @@ def main() -> None:
     ap.add_argument("--beams", type=int, default=60)
     ap.add_argument("--scans", type=int, default=150, help="scans per repeat")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--max-range", type=float, default=None, help="z_max (default: range_max)")
     args = ap.parse_args()
     print(machine_line(load=True))
     print(command_line())
@@ -69,23 +71,28 @@ def main() -> None:
         beams=args.beams,
         start=START_S,
         duration=args.scans * scan_period,
+        max_range=args.max_range,
     )
-    rates, rtfs = [], []
+    rates, rtfs, cpu_rates = [], [], []
     for k in range(args.repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = replay_log(log, grid, replace(opts, seed=k))
+        cpu = time.process_time() - c
         setup = time.perf_counter() - t - res.wall_time_s
         rates.append(res.scans_per_s)
         rtfs.append(res.real_time_factor)
+        cpu_rates.append(res.scans_used / cpu)
         print(
             f"  repeat {k}: {res.scans_used} scans in {res.wall_time_s:.2f} s = "
             f"{res.scans_per_s:.1f} scans/s ({res.real_time_factor:.2f}x real time; "
-            f"filter set-up {setup:.2f} s)"
+            f"filter set-up {setup:.2f} s); by CPU time incl. set-up {cpu_rates[-1]:.1f} "
+            f"scans/s — load {os.getloadavg()[0]:.1f}"
         )
     print(
         f"ACES replay, {args.particles} particles × {args.beams} beams: median "
         f"{statistics.median(rates):.1f} scans/s, {statistics.median(rtfs):.2f}x real time "
-        f"(the log's scans come at {1 / scan_period:.2f} Hz)"
+        f"(the log's scans come at {1 / scan_period:.2f} Hz); by CPU time "
+        f"{statistics.median(cpu_rates):.1f} scans/s"
     )
 
 

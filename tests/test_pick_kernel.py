@@ -86,3 +86,22 @@ def test_the_beam_model_fast_path_equals_its_reference(
     numpy_path = model.log_likelihood(poses, ranges, angles)
     assert np.isclose(numpy_path, ref, rtol=0, atol=1e-9).mean() >= 0.99
     assert np.all(np.abs(numpy_path - ref) < 0.5)
+
+
+@pytest.mark.timeout(300)
+def test_the_compiled_march_equals_the_numpy_march(tb3: OccupancyGrid) -> None:
+    from estimator.raycast import march as march_module
+    from estimator.raycast.base import sample_rays
+
+    assert march_module.KERNEL_AVAILABLE  # numba is a dependency (pyproject.toml)
+    from estimator.raycast.march_kernel import march
+
+    caster = make_ray_caster(tb3, 20.0, "march")
+    x, y, th = sample_rays(tb3, 3000, seed=5)
+    x[:3] = (math.nan, -50.0, 50.0)  # no data, off the map both sides
+    u, v = tb3.world_to_grid(x, y)
+    for phi in (th, np.float64(0.7)):  # one heading per ray, or one for all
+        args = (caster._blocked, caster._safe, u + 1.0, v + 1.0, phi, 20.0 / tb3.resolution)
+        with np.errstate(invalid="ignore"):  # the numpy march casts the NaN start's floor
+            expected = march_module._march(*args)
+        np.testing.assert_array_equal(march(*args), expected)

@@ -5,6 +5,7 @@ RM: docs/estimator-models.md §3.1.
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from typing import Any
 
@@ -13,7 +14,9 @@ import numpy as np
 from estimator.maps import OccupancyGrid
 from estimator.raycast.base import RayCaster, _start
 
-__all__ = ["MarchRayCaster", "distance_transform"]
+__all__ = ["KERNEL_AVAILABLE", "MarchRayCaster", "distance_transform"]
+
+KERNEL_AVAILABLE = importlib.util.find_spec("numba") is not None  # march_kernel.py
 
 _EXIT_EPS = 1e-6  # cells: step just past a cell boundary when marching (see MarchRayCaster)
 
@@ -105,6 +108,10 @@ class MarchRayCaster(RayCaster):
 
     def _cast_grid(self, u: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarray:
         max_t = self.max_range / self.grid.resolution
+        if KERNEL_AVAILABLE:  # the same steps compiled (march_kernel.py)
+            from estimator.raycast.march_kernel import march
+
+            return march(self._blocked, self._safe, u, v, phi, max_t) * self.grid.resolution
         return _march(self._blocked, self._safe, u, v, phi, max_t) * self.grid.resolution
 
 
