@@ -24,7 +24,7 @@ from pathlib import Path
 from _machine import machine_line
 
 from drivers.health import percentiles
-from drivers.opencr import OpenCRDriver
+from drivers.opencr.driver import OpenCRDriver
 
 
 async def wait_for_path(path: Path, timeout: float = 10.0) -> None:

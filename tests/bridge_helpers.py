@@ -3,10 +3,13 @@ tests/waiting.py; leaked sessions: tests/conftest.py)."""
 
 from __future__ import annotations
 
+import math
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
+import numpy as np
 import zenoh
 from waiting import wait_for_sync
 
@@ -40,3 +43,21 @@ def session_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session, str]]:
 
 def _wait_connected(b: zenoh.Session, timeout: float = 5.0) -> None:
     wait_for_sync(lambda: list(b.info.peers_zid()), timeout, "the two Zenoh peers to connect")
+
+
+@dataclass
+class FakeScan:
+    """A ScanLike (bridge/net/payloads.py) for the encoders: 360 beams, one revolution in 0.2 s."""
+
+    stamp: float = 1_700_000_000.0
+    angle_min: float = 0.0
+    angle_increment: float = 2 * math.pi / 360
+    time_increment: float = 0.2 / 360
+    scan_time: float = 0.2
+    range_min: float = 0.12
+    range_max: float = 3.5
+    ranges: np.ndarray = field(
+        default_factory=lambda: np.linspace(0.2, 3.0, 360).astype(np.float32)
+    )
+    intensities: np.ndarray = field(default_factory=lambda: np.full(360, 50.0, dtype=np.float32))
+    frame_id: str = "base_scan"

@@ -30,16 +30,16 @@ from wheel_helpers import (
 
 from drivers.dynamixel import protocol as dxl
 from drivers.dynamixel.protocol import Instruction, PacketDecoder, encode_status
-from drivers.opencr import (
-    OPENCR_ITEMS,
+from drivers.opencr.control_table import OPENCR_ITEMS, encode_block
+from drivers.opencr.driver import (
     FirmwareMismatchError,
     NotConnectedError,
     OpenCRDriver,
     OpenCRSample,
     WrongDeviceError,
+    encode_cmd_vel,
+    quaternion_yaw,
 )
-from drivers.opencr.control_table import encode_block
-from drivers.opencr.driver import encode_cmd_vel, quaternion_yaw
 from drivers.samples import OdometrySample
 from drivers.tb3_models import MODELS
 from drivers.wheels.supervised import next_deadline

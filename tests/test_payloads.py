@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from bridge_helpers import FakeScan
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -30,22 +30,6 @@ from bridge.net.payloads import (
 
 pytestmark = pytest.mark.timeout(60)
 COV = [float(i) / 100 for i in range(36)]
-
-
-@dataclass
-class Scan:
-    stamp: float = 1_700_000_000.0
-    angle_min: float = 0.0
-    angle_increment: float = 2 * math.pi / 360
-    time_increment: float = 0.2 / 360
-    scan_time: float = 0.2
-    range_min: float = 0.12
-    range_max: float = 3.5
-    ranges: np.ndarray = field(
-        default_factory=lambda: np.linspace(0.2, 3.0, 360).astype(np.float32)
-    )
-    intensities: np.ndarray = field(default_factory=lambda: np.full(360, 50.0, dtype=np.float32))
-    frame_id: str = "base_scan"
 
 
 # --- outbound --------------------------------------------------------------------------------
@@ -114,7 +98,7 @@ def test_odom_and_ground_truth_payloads() -> None:
 
 
 def test_scan_payload_keeps_no_return_and_marks_missing_beams_null() -> None:
-    scan = Scan()
+    scan = FakeScan()
     scan.ranges[3] = 0.0
     scan.ranges[4] = np.nan
     doc = json.loads(encode_scan(scan))

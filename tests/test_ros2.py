@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from bridge_helpers import FakeScan
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
@@ -55,23 +56,6 @@ pytestmark = pytest.mark.timeout(60)
 TS = get_typestore(Stores.ROS2_HUMBLE)
 STAMP = 1_700_000_123.456789
 COV = [float(i) for i in range(36)]
-
-
-@dataclass
-class Scan:
-    n: int = 360
-    stamp: float = STAMP
-    angle_min: float = 0.0
-    angle_increment: float = 2 * math.pi / 360
-    time_increment: float = 0.2 / 360
-    scan_time: float = 0.2
-    range_min: float = 0.12
-    range_max: float = 3.5
-    ranges: np.ndarray = field(
-        default_factory=lambda: np.linspace(0.2, 3.0, 360).astype(np.float32)
-    )
-    intensities: np.ndarray = field(default_factory=lambda: np.arange(360, dtype=np.float32))
-    frame_id: str = "base_scan"
 
 
 @dataclass
@@ -133,7 +117,7 @@ def test_odometry_layout() -> None:
 
 
 def test_laser_scan_layout() -> None:
-    scan = Scan()
+    scan = FakeScan(stamp=STAMP, intensities=np.arange(360, dtype=np.float32))
     raw = encode_laser_scan(scan)
     assert len(raw) == 2944  # §3: 360 ranges + 360 intensities with base_scan
     msg = TS.deserialize_cdr(raw, "sensor_msgs/msg/LaserScan")

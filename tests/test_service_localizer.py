@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -135,6 +136,18 @@ def world_map() -> object:
     return load_map(builtin_map_path("turtlebot3_world"))
 
 
+def _localizer(world_map: object, config: MCLConfig, **kwargs: Any) -> Localizer:
+    """A Localizer for an LDS-01 (0.12..3.5 m) at LASER on ``world_map``."""
+    return Localizer(
+        world_map,  # type: ignore[arg-type]
+        laser_pose=LASER,
+        range_min=0.12,
+        range_max=3.5,
+        config=config,
+        **kwargs,
+    )
+
+
 def _scan_at(caster: object, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
     angles = np.arange(360) * (2 * math.pi / 360)
     sx, sy, syaw = _sensor(np.array(pose))
@@ -145,13 +158,7 @@ def _scan_at(caster: object, pose: tuple[float, float, float]) -> tuple[np.ndarr
 
 def test_tracks_a_robot_on_the_real_map(world_map: object) -> None:
     caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=MCLConfig(particles=1000, seed=3),
-    )
+    loc = _localizer(world_map, MCLConfig(particles=1000, seed=3))
     loc.initialize_pose((-2.0, -0.5, 0.0))  # AMCL's spread: σ 0.5 m, 15°
     truth = np.array([-2.1, -0.45, 0.05])
     odom = np.zeros(3)
@@ -175,13 +182,7 @@ def test_standing_still_weights_once_and_odometry_alone_grows_the_covariance(
     world_map: object,
 ) -> None:
     caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=MCLConfig(particles=500, seed=1),
-    )
+    loc = _localizer(world_map, MCLConfig(particles=500, seed=1))
     loc.initialize_pose((-2.0, -0.5, 0.0), np.diag([0.01**2, 0.01**2, math.radians(1) ** 2]))
     ranges, angles = _scan_at(caster, (-2.0, -0.5, 0.0))
     first = loc.scan_update(1.0, (0.0, 0.0, 0.0), ranges, angles, with_particles=True)
@@ -204,13 +205,7 @@ def test_standing_still_weights_once_and_odometry_alone_grows_the_covariance(
 
 
 def test_global_initialisation_spreads_over_the_free_map(world_map: object) -> None:
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=MCLConfig(particles=500, seed=0),
-    )
+    loc = _localizer(world_map, MCLConfig(particles=500, seed=0))
     assert not loc.initialized
     loc.initialize_global()
     p = loc.mcl.particles
@@ -224,13 +219,7 @@ def test_standing_unconverged_keeps_localizing_until_it_converges(
     """A robot that stands still after a global start (or a rough initial pose) still finds
     itself: unconverged, each scan is weighted after roughening the set; converged, no more."""
     caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=MCLConfig(particles=2000, seed=3),
-    )
+    loc = _localizer(world_map, MCLConfig(particles=2000, seed=3))
     truth = (-2.0, -0.5, 0.0)
     if start == "global":
         loc.initialize_global()
@@ -272,13 +261,7 @@ def test_deskewing_keeps_a_fast_spinning_robot_localized(world_map: object, desk
     """2.8 rad/s: one 0.2 s revolution spans 32°. Deskewed, the filter holds the pose within
     2 cm / 1°; fed the skewed scans as they are, it does not (measured: see the asserts)."""
     caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=MCLConfig(particles=1000, alphas=(0.05,) * 4, seed=5),
-    )
+    loc = _localizer(world_map, MCLConfig(particles=1000, alphas=(0.05,) * 4, seed=5))
     w, dt = 2.8, 0.2 / 360
     truth = lambda t: (-2.0, -0.5, w * t)  # noqa: E731
     loc.initialize_pose(truth(0.1), np.diag([0.02**2, 0.02**2, math.radians(2) ** 2]))
@@ -289,9 +272,7 @@ def test_deskewing_keeps_a_fast_spinning_robot_localized(world_map: object, desk
         mid = t0 + 179.5 * dt
         x, y, yaw = truth(mid)
         motion = RevolutionMotion(0.0, w, beam_time_offsets(t0, dt, 360, 359, mid))
-        r = loc.scan_update(
-            mid, (x, y, yaw), ranges, angles, motion=motion if deskewed else None
-        )
+        r = loc.scan_update(mid, (x, y, yaw), ranges, angles, motion=motion if deskewed else None)
         errors.append((math.hypot(r.x - x, r.y - y), abs(math.remainder(r.yaw - yaw, 2 * math.pi))))
     e = np.array(errors[5:])
     rms_pos, rms_yaw = np.sqrt(np.mean(e**2, axis=0))
@@ -309,14 +290,7 @@ def test_mcl_settings_steer_the_cycle_the_localizer_runs(world_map: object) -> N
     unconverged waits instead of searching."""
     caster = make_ray_caster(world_map, 3.5, "exact")  # type: ignore[arg-type]
     cfg = MCLConfig(particles=300, seed=2, update_min_d=0.05, still_roughening=(0.0, 0.0, 0.0))
-    loc = Localizer(
-        world_map,
-        laser_pose=LASER,
-        range_min=0.12,
-        range_max=3.5,  # type: ignore[arg-type]
-        config=cfg,
-        caster=caster,
-    )
+    loc = _localizer(world_map, cfg, caster=caster)
     assert loc.mcl.config is cfg
     loc.initialize_pose((-2.0, -0.5, 0.0))
     weighted = []

@@ -28,7 +28,7 @@ from wheel_helpers import (
 from drivers.dynamixel.client import PingInfo
 from drivers.samples import OdometrySample
 from drivers.tb3_models import MODELS
-from drivers.xl430 import WrongMotorError, XL430Driver, XL430Sample, wheel_goal_raw
+from drivers.xl430.driver import WrongMotorError, XL430Driver, XL430Sample, wheel_goal_raw
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 
 

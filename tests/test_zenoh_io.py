@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from bridge_helpers import free_port, session_pair
+from bridge_helpers import FakeScan, free_port, session_pair
 from rosbags.typesys import Stores, get_typestore
 from waiting import wait_for, wait_for_sync
 from zenoh import ext
@@ -40,20 +40,6 @@ ROOT = Path(__file__).resolve().parents[1]
 COV = [0.0] * 36
 COV[0], COV[7], COV[35] = 0.01, 0.02, 0.003
 TS = get_typestore(Stores.ROS2_HUMBLE)
-
-
-@dataclass
-class FakeScan:
-    stamp: float = 1_700_000_000.25
-    angle_min: float = 0.0
-    angle_increment: float = 2 * math.pi / 360
-    time_increment: float = 0.2 / 360
-    scan_time: float = 0.2
-    range_min: float = 0.12
-    range_max: float = 3.5
-    ranges: np.ndarray = field(default_factory=lambda: np.full(360, 1.5, dtype=np.float32))
-    intensities: np.ndarray = field(default_factory=lambda: np.full(360, 100.0, dtype=np.float32))
-    frame_id: str = "base_scan"
 
 
 @dataclass

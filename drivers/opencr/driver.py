@@ -29,11 +29,9 @@ from __future__ import annotations
 import asyncio
 import math
 import struct
-import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Unpack
 
 from drivers.clock import DeviceClock, unwrap_counter
 from drivers.dynamixel.errors import DynamixelError, ProtocolError
@@ -52,7 +50,7 @@ from drivers.opencr.control_table import (
 )
 from drivers.samples import EncoderSample, OdometrySample
 from drivers.tb3_models import model_by_information
-from drivers.wheels.dynamixel import ClientFactory, DynamixelClientAPI, DynamixelWheelSource
+from drivers.wheels.dynamixel import DynamixelClientAPI, DynamixelOptions, DynamixelWheelSource
 from drivers.wheels.supervised import next_deadline
 
 __all__ = [
@@ -163,27 +161,12 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
         self,
         path: str,
         *,
-        baudrate: int = 1_000_000,
-        model: str | None = None,
         use_imu: bool = False,
-        on_odometry: Callable[[OdometrySample], None] | None = None,
-        on_sample: Callable[[OpenCRSample], None] | None = None,
-        clock: Callable[[], float] = time.time,
         read_period_s: float = READ_PERIOD_S,
         heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
-        client_factory: ClientFactory | None = None,
-        **supervision: float,
+        **options: Unpack[DynamixelOptions[OpenCRSample]],
     ) -> None:
-        super().__init__(
-            path,
-            baudrate,
-            model=model,
-            on_odometry=on_odometry,
-            on_sample=on_sample,
-            clock=clock,
-            client_factory=client_factory,
-            **supervision,
-        )
+        super().__init__(path, **options)
         self.use_imu = use_imu
         self._read_period_s = read_period_s
         self._heartbeat_period_s = heartbeat_period_s

@@ -4,8 +4,8 @@
     drivers.wheels.supervised  SupervisedDevice: connect, run, stall, reconnect with backoff
     drivers.wheels.dynamixel   DynamixelWheelSource: the OpenCR board and the XL430 motors
 
-The sources themselves: drivers.opencr.OpenCRDriver, drivers.xl430.XL430Driver,
-drivers.can.CanWheelDriver. See docs/wheel_sources.md.
+The sources themselves: drivers.opencr.driver.OpenCRDriver, drivers.xl430.driver.XL430Driver,
+drivers.can.driver.CanWheelDriver. See docs/wheel_sources.md.
 """
 
 from drivers.wheels.source import STATUS_KEYS, WheelSample, WheelSource

@@ -9,9 +9,10 @@ counts timeouts, garbage and ERR replies instead of raising them.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypedDict, TypeVar
 
 from drivers.dynamixel.errors import DeviceTimeoutError, DynamixelError, ProtocolError, StatusError
 from drivers.odometry import DiffDriveOdometry
@@ -76,6 +77,22 @@ class DynamixelCounters(SupervisionCounters):
 SampleT = TypeVar("SampleT", bound=WheelSample)
 
 
+class DynamixelOptions(TypedDict, Generic[SampleT], total=False):
+    """What every DYNAMIXEL wheel source takes besides its port and its own settings (the
+    defaults are :class:`DynamixelWheelSource`'s; the last four: SupervisedDevice's)."""
+
+    baudrate: int
+    model: str | None  # None: read from the device (address 2)
+    on_odometry: Callable[[OdometrySample], None] | None
+    on_sample: Callable[[SampleT], None] | None
+    clock: Callable[[], float]
+    client_factory: ClientFactory | None
+    backoff_initial_s: float
+    backoff_max_s: float
+    silence_timeout_s: float
+    stall_after_s: float
+
+
 class DynamixelWheelSource(SupervisedDevice[DynamixelClientAPI], Generic[SampleT]):
     """A DYNAMIXEL device as a wheel source: model, velocity command in, samples out."""
 
@@ -84,12 +101,12 @@ class DynamixelWheelSource(SupervisedDevice[DynamixelClientAPI], Generic[SampleT
     def __init__(
         self,
         path: str,
-        baudrate: int,
         *,
-        model: str | None,
-        on_odometry: Callable[[OdometrySample], None] | None,
-        on_sample: Callable[[SampleT], None] | None,
-        clock: Callable[[], float],
+        baudrate: int = 1_000_000,
+        model: str | None = None,
+        on_odometry: Callable[[OdometrySample], None] | None = None,
+        on_sample: Callable[[SampleT], None] | None = None,
+        clock: Callable[[], float] = time.time,
         client_factory: ClientFactory | None = None,
         **supervision: float,
     ) -> None:

@@ -25,16 +25,14 @@ from __future__ import annotations
 import asyncio
 import math
 import struct
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Unpack
 
 from drivers.dynamixel.errors import DynamixelError, ProtocolError
 from drivers.odometry import unwrap_int32
 from drivers.samples import EncoderSample, OdometrySample
 from drivers.tb3_models import MODELS, TB3Model
-from drivers.wheels.dynamixel import ClientFactory, DynamixelClientAPI, DynamixelWheelSource
+from drivers.wheels.dynamixel import DynamixelClientAPI, DynamixelOptions, DynamixelWheelSource
 from drivers.wheels.supervised import next_deadline
 from drivers.xl430.control_table import (
     DRIVE_MODE_REVERSE,
@@ -106,26 +104,11 @@ class XL430Driver(DynamixelWheelSource[XL430Sample]):
         self,
         path: str,
         *,
-        baudrate: int = 1_000_000,
-        model: str | None = None,
         configure: bool = True,
-        on_odometry: Callable[[OdometrySample], None] | None = None,
-        on_sample: Callable[[XL430Sample], None] | None = None,
-        clock: Callable[[], float] = time.time,
         period_s: float = PERIOD_S,
-        client_factory: ClientFactory | None = None,
-        **supervision: float,
+        **options: Unpack[DynamixelOptions[XL430Sample]],
     ) -> None:
-        super().__init__(
-            path,
-            baudrate,
-            model=model,
-            on_odometry=on_odometry,
-            on_sample=on_sample,
-            clock=clock,
-            client_factory=client_factory,
-            **supervision,
-        )
+        super().__init__(path, **options)
         self.configure = configure
         self._period_s = period_s
         self._signs = (1, 1)  # software sign per wheel (only when Drive Mode is not as set up)
