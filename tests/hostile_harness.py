@@ -163,14 +163,28 @@ class AttackedSim:
         time.sleep(seconds / 2)
         rss_mid = rss_mb(self.proc.pid)  # after the attack's start-up: buffers have grown
         results = []
+        if not peers:  # a quiet window: as long as an attack
+            time.sleep(seconds / 2)
         for p in peers:
             out, err = p.communicate(timeout=seconds + 60)
             results.append(
                 json.loads(out.strip().splitlines()[-1]) if out.strip() else {"error": err[-500:]}
             )
         t1, wall1 = time.monotonic(), time.time()
-        time.sleep(1.5)  # the last status of the window
+        self._settle()
         return self._window(t0, t1, wall0, wall1, (rss0, rss_mid), inbound0, results)
+
+    def _settle(self, timeout: float = 15.0) -> None:
+        """Until two status documents in a row count the same inbound totals: every message
+        the peers sent and Zenoh delivered has been counted (a flood leaves a backlog)."""
+        deadline = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < deadline:
+            time.sleep(1.1)  # NS/status is published at 1 Hz
+            totals = json.dumps(self._inbound(), sort_keys=True)
+            if totals == last:
+                return
+            last = totals
 
     def _inbound(self) -> dict[str, Any]:
         with self._lock:
