@@ -9,10 +9,11 @@ carries readings 6n..6n+5 and is sent when its last reading is taken (plus WIRE_
 line); at ``rpm`` the sensor sends ``rpm`` packets a second (60 a revolution). So the packet
 sequence is a clock: each packet advances the sensor's time by (index step) / rpm, with the
 rpm the packet itself reports. :class:`~drivers.clock.DeviceClock` maps that time to host time
-from the arrival times (their least-delayed samples). After lost packets the index alone cannot
-say how many revolutions went by: the first packet after the gap is placed by its arrival
-(:meth:`LDS01Assembler._advance`). A pause longer than RESYNC_GAP_S (the stream stopped)
-starts a new time line.
+from the arrival times (their least-delayed samples). Up to six packets lost inside a
+revolution are timed by the index. After more lost packets, a revolution cut short (the index
+wraps early) or a pause longer than RESYNC_GAP_S, the index alone cannot say how much time went by: the
+revolution collected so far is closed on its own time line and a new line starts, whose offset
+the filter learns again from the arrivals (a stamp is never later than its arrival allows).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from drivers.scan import Scan
 __all__ = ["AssemblerCounters", "LDS01Assembler", "RESYNC_GAP_S"]
 
 RESYNC_GAP_S = 1.0  # no packet for this long: the stream stopped, its time line starts again
+MAX_INNER_GAP = 7  # up to 6 packets (20 ms) lost inside a revolution keep the time line
 GAP_SLACK_S = (
     0.002  # after lost packets: the first one may have waited this much less than the best
 )
@@ -54,7 +56,7 @@ class AssemblerCounters:
     missing_packets: int = 0  # packets absent from emitted revolutions (their readings NaN)
     partial_revolutions: int = 0  # leading partial revolutions dropped after a (re)start
     resyncs: int = 0  # pauses longer than RESYNC_GAP_S: the sensor's time line restarted
-    gaps: int = 0  # packets lost between two received ones (the time line re-anchored)
+    gaps: int = 0  # packets lost between two received ones (a new time line started)
 
 
 class LDS01Assembler:
@@ -86,16 +88,25 @@ class LDS01Assembler:
         """Add a packet that arrived at epoch time ``t``; return the revolutions it completed."""
         out: list[Scan] = []
         last = self._last
-        if last is not None and t - last[2] > RESYNC_GAP_S:
-            out += self._close()  # on the old time line
-            self.counters.resyncs += 1
-            self.clock.reset()
-            last = self._last = None
-        device_t = 0.0
         if last is not None:
-            device_t, new_revolution = self._advance(last, packet, t)
-            if new_revolution and self._packets:
+            step = (packet.index - last[0]) % PACKETS_PER_REVOLUTION or PACKETS_PER_REVOLUTION
+            paused = t - last[2] > RESYNC_GAP_S
+            # a few packets lost inside a revolution: they took their time, the index says it
+            lost_inside = 1 < step <= MAX_INNER_GAP and packet.index > last[0]
+            if paused or (step != 1 and not lost_inside):
+                # a stopped stream, or lost packets: the index no longer says how much time
+                # went by (whole revolutions may be missing, or the unit skipped ahead), so
+                # what was collected is closed on its time line and a new one starts
                 out += self._close()
+                if paused:
+                    self.counters.resyncs += 1
+                else:
+                    self.counters.gaps += 1
+                self.clock.reset()
+                last = self._last = None
+            elif packet.index <= last[0] and self._packets:
+                out += self._close()
+        device_t = 0.0 if last is None else last[1] + step / _packet_rate(packet)
         if self._fresh:
             self._fresh = False
             self._leading_partial = packet.index != 0
@@ -105,27 +116,6 @@ class LDS01Assembler:
         if packet.index == PACKETS_PER_REVOLUTION - 1:
             out += self._close()
         return out
-
-    def _advance(
-        self, last: tuple[int, float, float], packet: LDS01Packet, t: float
-    ) -> tuple[float, bool]:
-        """(sensor time of ``packet``, whether it starts a new revolution) after ``last``.
-
-        The next index is one packet period on. After a gap (lost packets: a full PTY or UART
-        buffer drops bytes, or a unit that skipped ahead) the index cannot tell how many whole
-        revolutions went by, so the packet is taken to have waited no longer than the filter's
-        least-delayed samples (it was written after the reader had drained the backlog); a
-        wrong guess only makes it look fresher than it was, and the minimum corrects that.
-        """
-        rate = _packet_rate(packet)
-        step = (packet.index - last[0]) % PACKETS_PER_REVOLUTION or PACKETS_PER_REVOLUTION
-        device_t = last[1] + step / rate
-        if step != 1:
-            self.counters.gaps += 1
-            fresh = t - (self.clock.to_host(device_t) - device_t) - GAP_SLACK_S
-            device_t = max(device_t, fresh)
-        elapsed_packets = round((device_t - last[1]) * rate)
-        return device_t, last[0] + elapsed_packets >= PACKETS_PER_REVOLUTION
 
     def flush(self) -> list[Scan]:
         """Emit the revolution in progress (the stream stalled); the next one starts afresh."""
