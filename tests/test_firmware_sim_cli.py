@@ -110,6 +110,18 @@ def test_help_lists_the_flags() -> None:
         ["--opencr-link", "/tmp/x", "--start-pose", "1,2"],
         ["--opencr-link", "/tmp/x", "--wheel-noise", "0.1,0.1,-1,0"],
         ["--opencr-link", "/tmp/x", "--model", "rover"],
+        # a fleet (--robots, --link-dir: firmware_sim/fleet_cli.py)
+        ["--robots", "2"],  # no --link-dir
+        ["--link-dir", "/tmp/x", "--opencr-link", "/tmp/y"],
+        ["--link-dir", "/tmp/x", "--start-pose", "0,0,0"],
+        ["--link-dir", "/tmp/x", "--robots", "0"],
+        ["--link-dir", "/tmp/x", "--robots", "2", "--robot-names", "a"],
+        ["--link-dir", "/tmp/x", "--robot-names", "a,a"],
+        ["--link-dir", "/tmp/x", "--robot-models", "burger,rover"],
+        ["--link-dir", "/tmp/x", "--start-poses", "1,2"],
+        ["--link-dir", "/tmp/x", "--robots", "2", "--start-poses", "1,2,0"],
+        ["--link-dir", "/tmp/x", "--namespace", "lab"],
+        ["--link-dir", "/tmp/x", "--can", "socketcan:can"],
     ],
 )
 def test_bad_arguments_are_usage_errors(

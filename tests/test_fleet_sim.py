@@ -417,31 +417,6 @@ def test_names_and_seeds() -> None:
     assert len({robot_seed(0, i) for i in range(8)} | {robot_seed(1, i) for i in range(8)}) == 16
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["--robots", "2"],  # no --link-dir
-        ["--link-dir", "/tmp/x", "--opencr-link", "/tmp/y"],
-        ["--link-dir", "/tmp/x", "--start-pose", "0,0,0"],
-        ["--link-dir", "/tmp/x", "--robots", "0"],
-        ["--link-dir", "/tmp/x", "--robots", "2", "--robot-names", "a"],
-        ["--link-dir", "/tmp/x", "--robot-names", "a,a"],
-        ["--link-dir", "/tmp/x", "--robot-models", "burger,rover"],
-        ["--link-dir", "/tmp/x", "--start-poses", "1,2"],
-        ["--link-dir", "/tmp/x", "--robots", "2", "--start-poses", "1,2,0"],
-        ["--link-dir", "/tmp/x", "--namespace", "lab"],
-        ["--link-dir", "/tmp/x", "--can", "socketcan:can"],
-    ],
-)
-def test_bad_fleet_arguments_are_usage_errors(
-    args: list[str], capsys: pytest.CaptureFixture[str]
-) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(args)
-    assert exc.value.code == 2
-    assert "usage: python -m firmware_sim" in capsys.readouterr().err
-
-
 @pytest.mark.timeout(120)
 def test_motors_and_can_per_robot_and_a_clean_stop(tmp_path: Path) -> None:
     link_dir = tmp_path / "fleet"
