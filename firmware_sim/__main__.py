@@ -68,7 +68,7 @@ def _lidar_noise(text: str) -> LidarNoise:
 
 def _faults(text: str) -> str:
     try:
-        FaultSpec.parse(split_faults(text)[0])
+        FaultSpec.parse(split_faults(text).reply)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text

@@ -88,8 +88,9 @@ class EmulatedRobot:
     ) -> None:
         self.config = config or EmulatorConfig()
         self.model: TB3Model = model_by_name(self.config.model)
-        reply_faults, self.scheduled_faults, self.faults_after_s = split_faults(self.config.faults)
-        self.faults = FaultSpec.parse(reply_faults)  # ValueError early on a bad spec
+        self.fault_plan = split_faults(self.config.faults)
+        self.scheduled_faults = self.fault_plan.scheduled
+        self.faults = FaultSpec.parse(self.fault_plan.reply)  # ValueError early on a bad spec
         self.fault_log: FaultLog | None = None
         self.fault_scheduler: FaultScheduler | None = None
         self._fault_task: asyncio.Task[None] | None = None
@@ -163,7 +164,8 @@ class EmulatedRobot:
             emulator_actions(self),
             self.fault_log,
             seed=self.config.seed,
-            after_s=self.faults_after_s,
+            after_s=self.fault_plan.after_s,
+            gap_s=self.fault_plan.gap_s,
         )
         self._fault_task = asyncio.create_task(self.fault_scheduler.run(), name="tb3-sim-faults")
 

@@ -16,8 +16,8 @@ The scheduled ones are windows of time, ``KIND=EVERY[:FOR]`` in seconds:
                            timestamps; a step has no duration
 
 ``after=S`` holds every scheduled fault back for the first S seconds (a soak lets its bridge
-start and converge first). Windows never overlap: one scheduler runs them one after another, ``GAP_S`` apart, so a soak can
-tell which fault a lost pose belongs to. Each kind's first window comes after a seeded fraction of
+start and converge first). Windows never overlap: one scheduler runs them one after another,
+``gap=S`` apart (default ``GAP_S``), so a soak can tell which fault a lost pose belongs to. Each kind's first window comes after a seeded fraction of
 its period, then about every period (±10 %, seeded). Every window start and end is logged
 (:class:`FaultLog`: a list, and JSON lines in a file when given).
 """
@@ -30,13 +30,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, NamedTuple, TextIO
 
 import numpy as np
 
 __all__ = [
     "SCHEDULED_KINDS",
     "FaultLog",
+    "FaultPlan",
     "FaultScheduler",
     "ScheduledFault",
     "split_faults",
@@ -63,21 +64,28 @@ class ScheduledFault:
     for_s: float
 
 
-def split_faults(text: str | None) -> tuple[str, tuple[ScheduledFault, ...], float]:
-    """``--faults`` text -> (the per-reply items for FaultSpec, the scheduled faults, after_s).
+class FaultPlan(NamedTuple):
+    reply: str  # the per-reply items, for FaultSpec.parse
+    scheduled: tuple[ScheduledFault, ...]
+    after_s: float = 0.0
+    gap_s: float = GAP_S
+
+
+def split_faults(text: str | None) -> FaultPlan:
+    """``--faults`` text -> the per-reply items for FaultSpec, the scheduled faults, after, gap.
 
     ValueError on a scheduled item that is malformed; the per-reply part is left to
     ``FaultSpec.parse`` (which raises on what it does not know).
     """
     if not text:
-        return "", (), 0.0
-    after_s = 0.0
+        return FaultPlan("", ())
+    times = {"after": 0.0, "gap": GAP_S}
     rest: list[str] = []
     scheduled: list[ScheduledFault] = []
     for part in (p.strip() for p in text.split(",") if p.strip()):
         key, sep, value = part.partition("=")
-        if key == "after":
-            after_s = _seconds(part, value)
+        if key in times:
+            times[key] = _seconds(part, value)
             continue
         if key not in SCHEDULED_KINDS:
             rest.append(part)
@@ -86,16 +94,16 @@ def split_faults(text: str | None) -> tuple[str, tuple[ScheduledFault, ...], flo
     kinds = [f.kind for f in scheduled]
     if len(set(kinds)) != len(kinds):
         raise ValueError(f"faults {text!r}: a scheduled kind is given twice")
-    return ",".join(rest), tuple(scheduled), after_s
+    return FaultPlan(",".join(rest), tuple(scheduled), times["after"], times["gap"])
 
 
 def _seconds(part: str, value: str) -> float:
     try:
         v = float(value)
     except ValueError:
-        raise ValueError(f"bad fault {part!r}: expected after=SECONDS") from None
+        raise ValueError(f"bad fault {part!r}: expected SECONDS") from None
     if not 0 <= v < 1e6:
-        raise ValueError(f"bad fault {part!r}: after must be >= 0 s")
+        raise ValueError(f"bad fault {part!r}: must be >= 0 s")
     return v
 
 

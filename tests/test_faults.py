@@ -30,16 +30,18 @@ NEVER = 100000  # a period so long the timetable never fires during a test: wind
 
 # -- parsing -----------------------------------------------------------------------------------
 def test_split_faults_separates_reply_damage_from_scheduled_windows() -> None:
-    rest, sched, after = split_faults("corrupt=7,lidar_stall=120:3,unplug=60,after=30,drop=5")
-    assert rest == "corrupt=7,drop=5" and after == 30.0
+    rest, sched, after, gap = split_faults(
+        "corrupt=7,lidar_stall=120:3,unplug=60,after=30,drop=5,gap=9"
+    )
+    assert rest == "corrupt=7,drop=5" and after == 30.0 and gap == 9.0
     assert sched == (ScheduledFault("lidar_stall", 120.0, 3.0), ScheduledFault("unplug", 60.0, 3.0))
-    assert split_faults(None) == ("", (), 0.0)
+    assert split_faults(None) == ("", (), 0.0, 5.0)
 
 
 @pytest.mark.parametrize(
     "bad",
     ["lidar_stall=abc", "unplug=10:20", "reboot=0", "slow_lidar=-5:1", "after=x",
-     "bus_off=10,bus_off=20", "lidar_stall=10:nan"],
+     "bus_off=10,bus_off=20", "lidar_stall=10:nan", "gap=-1"],
 )  # fmt: skip
 def test_bad_scheduled_faults_are_usage_errors(
     bad: str, capsys: pytest.CaptureFixture[str]
