@@ -369,3 +369,36 @@ def test_arbitrary_yaml_parses_or_raises_map_error(fields: list[tuple[str, str]]
     except MapError:
         return
     assert meta.resolution > 0 and len(meta.origin) == 3
+
+
+def _unfilter_reference(raw: bytes, height: int, stride: int, bpp: int) -> list[bytearray]:
+    """PNG's per-byte definition (specification section 9), a plain loop."""
+    rows, prev = [], bytearray(stride)
+    for r in range(height):
+        kind, cur = (
+            raw[r * (stride + 1)],
+            bytearray(raw[r * (stride + 1) + 1 : (r + 1) * (stride + 1)]),
+        )
+        for i in range(stride):
+            a = cur[i - bpp] if i >= bpp else 0
+            b, c = prev[i], (prev[i - bpp] if i >= bpp else 0)
+            cur[i] = (cur[i] + [0, a, b, (a + b) >> 1, _paeth(a, b, c)][kind]) & 0xFF
+        rows.append(cur)
+        prev = cur
+    return rows
+
+
+@pytest.mark.parametrize("bpp", [1, 2, 3, 4, 6, 8])
+def test_png_unfilter_agrees_with_the_per_byte_definition(bpp: int) -> None:
+    from estimator.maps.images import _unfilter_png
+
+    rng = np.random.default_rng(bpp)
+    height, stride = 12, 9 * bpp
+    raw = bytearray()
+    for r in range(height):
+        raw.append(r % 5)  # every filter type, in turn
+        raw += rng.integers(0, 256, stride, dtype=np.uint8).tobytes()
+    got = _unfilter_png(bytes(raw), height, stride, bpp)
+    assert [bytes(row) for row in got] == [
+        bytes(row) for row in _unfilter_reference(bytes(raw), height, stride, bpp)
+    ]

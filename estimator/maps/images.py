@@ -71,42 +71,56 @@ def _decode_pnm(blob: bytes) -> tuple[np.ndarray, None]:
 
 
 def _unfilter_png(raw: bytes, height: int, stride: int, bpp: int) -> np.ndarray:
-    """Undo PNG per-row filters (None, Sub, Up, Average, Paeth) → (H, stride) uint8."""
+    """Undo PNG per-row filters (None, Sub, Up, Average, Paeth) → (H, stride) uint8.
+
+    None, Sub and Up are whole-row numpy operations; Average and Paeth depend on the byte just
+    decoded to the left, so they run as a loop over plain Python ints (numpy scalars would be
+    ten times slower: a 1000 × 1000 Paeth map is then well under a second)."""
     if len(raw) < height * (stride + 1):
         raise MapError("PNG image data is truncated")
     rows = np.frombuffer(raw, dtype=np.uint8, count=height * (stride + 1)).reshape(
         height, stride + 1
     )
     out = np.zeros((height, stride), dtype=np.uint8)
-    prev = np.zeros(stride, dtype=np.int64)
+    prev = np.zeros(stride, dtype=np.uint8)
     for r in range(height):
         kind = int(rows[r, 0])
-        line = rows[r, 1:].astype(np.int64)
+        line = rows[r, 1:]
         if kind == 0:
             cur = line
-        elif kind == 2:
-            cur = (line + prev) & 0xFF
-        elif kind in (1, 3, 4):
-            # Sub/Average/Paeth depend on the byte bpp to the left: a short loop per row.
-            cur = line.copy()
-            for i in range(stride):
-                a = int(cur[i - bpp]) if i >= bpp else 0
-                b = int(prev[i])
-                if kind == 1:
-                    pred = a
-                elif kind == 3:
-                    pred = (a + b) >> 1
-                else:
-                    c = int(prev[i - bpp]) if i >= bpp else 0
-                    p = a + b - c
-                    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                    pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
-                cur[i] = (cur[i] + pred) & 0xFF
+        elif kind == 1:  # Sub: a running sum in each of the bpp byte lanes
+            cur = (
+                (np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.int64) & 0xFF)
+                .astype(np.uint8)
+                .reshape(-1)
+            )
+        elif kind == 2:  # Up
+            cur = line + prev  # uint8 arithmetic wraps modulo 256, as PNG's does
+        elif kind in (3, 4):
+            cur = np.frombuffer(
+                _unfilter_left(kind, bytearray(line), prev.tobytes(), bpp), np.uint8
+            )
         else:
             raise MapError(f"PNG row {r} has unknown filter type {kind}")
         out[r] = cur
-        prev = cur
+        prev = out[r]
     return out
+
+
+def _unfilter_left(kind: int, cur: bytearray, up: bytes, bpp: int) -> bytearray:
+    """Average (3) or Paeth (4) on one row, in place (PNG specification, section 9)."""
+    for i in range(len(cur)):
+        a = cur[i - bpp] if i >= bpp else 0
+        b = up[i]
+        if kind == 3:
+            pred = (a + b) >> 1
+        else:
+            c = up[i - bpp] if i >= bpp else 0
+            p = a + b - c
+            pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+            pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+        cur[i] = (cur[i] + pred) & 0xFF
+    return cur
 
 
 def _decode_png(blob: bytes) -> tuple[np.ndarray, np.ndarray | None]:
