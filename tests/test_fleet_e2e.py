@@ -45,7 +45,8 @@ NAMES = list(POSES)
 class FleetClient:
     """This test's Zenoh client: every robot's pose, truth, scan and status, timestamped."""
 
-    KEYS = ("*/pose", "*/sim/ground_truth", "*/scan", "*/status")
+    # one robot's scans only: decoding every robot's 5 Hz scans would load the test itself
+    KEYS = ("*/pose", "*/sim/ground_truth", "tb3_1/scan", "*/status")
 
     def __init__(self, endpoint: str) -> None:
         doc = {
@@ -237,6 +238,12 @@ def _inbound(client: FleetClient, name: str) -> dict[str, Any]:
 
 def test_cmd_vel_moves_only_its_own_robot_and_wildcards_are_refused(fleet: Fleet) -> None:
     c = fleet.client
+
+    def wheels_ready() -> bool:  # a stalled wheel link refuses commands (docs/wheel_sources.md)
+        status = c.last("tb3_2/status")
+        return bool(status and status["devices"]["wheels"].get("ready"))
+
+    wait_for_sync(wheels_ready, 30, "tb3_2's wheels to take commands")
     before = {n: _yaw(c, n) for n in NAMES}
     deadline = time.monotonic() + 3.0  # about 3 rad at 1 rad/s, ramps and losses aside
     while time.monotonic() < deadline:  # 10 Hz, inside the OpenCR's 0.5 s velocity deadman
@@ -245,7 +252,7 @@ def test_cmd_vel_moves_only_its_own_robot_and_wildcards_are_refused(fleet: Fleet
     c.put("tb3_2/cmd_vel", {"linear": 0.0, "angular": 0.0})
     _wait_standing(c, "tb3_2")
     turned = {n: abs(math.remainder(_yaw(c, n) - before[n], math.tau)) for n in NAMES}
-    assert turned["tb3_2"] > 0.5, turned
+    assert turned["tb3_2"] > 0.5, (turned, _inbound(c, "tb3_2"))
     assert turned["tb3_1"] < 0.01 and turned["tb3_3"] < 0.01, turned
 
     still = {n: _yaw(c, n) for n in NAMES}
