@@ -77,7 +77,7 @@ FATAL_DEVICE_ERRORS: tuple[type[BaseException], ...] = (
     FirmwareMismatchError,
     WrongMotorError,
 )
-MAX_FUTURE_S = 0.05  # a revolution stamped later than this after its arrival is mistimed
+MAX_FUTURE_S = 0.05  # a revolution whose first reading is this much after its arrival is mistimed
 LIDAR_DOWN_S = 0.6  # three missed LDS-01 revolutions: switch to odometry-only poses
 FALLBACK_PERIOD_S = 0.2  # odometry-only poses at the scan rate
 MAX_QUEUED_SCANS = 2  # more waiting than this: the estimator is behind, drop the oldest
@@ -234,7 +234,7 @@ class BridgeService:
         self._last_scan = now
         self.scans_received += 1
         self.overload.revolution(scan.stamp)
-        if scan.stamp_end - arrival > MAX_FUTURE_S:  # the sensor's time line is off: no pose
+        if scan.stamp - arrival > MAX_FUTURE_S:  # its first reading after it arrived: mistimed
             self.overload.drop("mistimed")
             return
         stamp = 0.5 * (scan.stamp + scan.stamp_end)
