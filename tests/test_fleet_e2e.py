@@ -188,7 +188,10 @@ def test_every_robot_poses_at_full_rate_near_its_own_truth(fleet: Fleet) -> None
     time.sleep(window)
     for name in NAMES:
         poses = fleet.client.docs(f"{name}/pose", since=start)
-        assert len(poses) / window >= 4.5, f"{name}: {len(poses) / window:.1f} Hz"
+        status = fleet.client.last(f"{name}/status") or {}
+        lidar = status.get("devices", {}).get("lidar", {})
+        seen = f"lidar {lidar.get('rate_hz')} Hz, estimator {status.get('estimator', {})}"
+        assert len(poses) / window >= 4.5, f"{name}: {len(poses) / window:.1f} Hz ({seen[:400]})"
         for pose in poses:
             truth = _truth_at(fleet.client, name, pose["stamp"])
             err = math.hypot(pose["x"] - truth["x"], pose["y"] - truth["y"])
@@ -220,12 +223,17 @@ def _yaw(client: FleetClient, name: str) -> float:
 
 
 def _wait_standing(client: FleetClient, name: str) -> None:
-    """Until the robot's true heading holds still for half a second."""
+    """Stop the robot until its true heading holds still over half a second of the emulator's
+    time (a starved emulator's truth does not move either: its stamps must advance)."""
 
     def standing() -> bool:
-        yaw = _yaw(client, name)
+        client.put(f"{name}/cmd_vel", {"linear": 0.0, "angular": 0.0})
+        first = client.last(f"{name}/sim/ground_truth")
         time.sleep(0.5)
-        return abs(math.remainder(_yaw(client, name) - yaw, math.tau)) < 0.002
+        last = client.last(f"{name}/sim/ground_truth")
+        if first is None or last is None or last["stamp"] - first["stamp"] < 0.4:
+            return False
+        return abs(math.remainder(last["yaw"] - first["yaw"], math.tau)) < 0.002
 
     wait_for_sync(standing, 10, f"{name} to stand still")
 
@@ -266,6 +274,7 @@ def test_cmd_vel_moves_only_its_own_robot_and_wildcards_are_refused(fleet: Fleet
         "every bridge to count the 15 wildcard puts",
     )
     time.sleep(0.5)
+    _wait_standing(c, "tb3_2")  # a wildcard that got through would have kept it turning
     moved = {n: abs(math.remainder(_yaw(c, n) - still[n], math.tau)) for n in NAMES}
     assert all(m < 0.01 for m in moved.values()), moved
 
