@@ -315,6 +315,18 @@ def sim_arguments(p: argparse.ArgumentParser) -> None:
         f"unexpected objects (default: {D.sim.moving_obstacles})",
     )
     s.add_argument(
+        "--faults",
+        metavar="SPEC",
+        dest="sim.faults",
+        help="the emulator's faults, as python -m firmware_sim --faults (docs/firmware_sim.md)",
+    )
+    s.add_argument(
+        "--fault-log",
+        metavar="PATH",
+        dest="sim.fault_log",
+        help="append one JSON line per fault window start and end",
+    )
+    s.add_argument(
         "--wheel-noise",
         metavar="A1,A2,A3,A4",
         dest="sim.wheel_noise",

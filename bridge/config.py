@@ -165,6 +165,8 @@ class SimSettings:
     # slip that the encoders do not see, so odometry drifts from the truth as on a real floor
     wheel_noise: tuple[float, float, float, float] = (0.1, 0.02, 0.02, 0.1)
     moving_obstacles: int = 0  # seeded people walking in the world (geometry worlds)
+    faults: str | None = None  # the emulator's --faults SPEC (docs/firmware_sim.md, "Faults")
+    fault_log: str | None = None  # JSON lines, one per fault window start / end
 
     def __post_init__(self) -> None:
         _choice("sim.drive", self.drive, DRIVE_MODES)

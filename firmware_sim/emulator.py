@@ -32,7 +32,13 @@ import numpy as np
 from drivers.tb3_models import TB3Model, model_by_name
 from firmware_sim.can_sim import CanWheelsSim
 from firmware_sim.dxl_slave import FaultSpec
-from firmware_sim.faults import FaultLog, FaultScheduler, emulator_actions, split_faults
+from firmware_sim.faults import (
+    FaultLog,
+    FaultScheduler,
+    check_devices,
+    emulator_actions,
+    split_faults,
+)
 from firmware_sim.lds01_sim import LDS01Sim
 from firmware_sim.lds02_sim import LDS02Sim
 from firmware_sim.lidar_noise import LidarNoise
@@ -90,7 +96,13 @@ class EmulatedRobot:
         self.model: TB3Model = model_by_name(self.config.model)
         self.fault_plan = split_faults(self.config.faults)
         self.scheduled_faults = self.fault_plan.scheduled
-        self.faults = FaultSpec.parse(self.fault_plan.reply)  # ValueError early on a bad spec
+        self.faults = FaultSpec.parse(self.fault_plan.reply)
+        c = self.config
+        configured = {"opencr": c.opencr_link, "motors": c.motors_link, "lidar": c.lidar_link}
+        devices = {name for name, link in configured.items() if link is not None}
+        check_devices(
+            self.scheduled_faults, devices | ({"can"} if c.can else set()), c.lidar
+        )  # ValueError early on a bad spec
         self.fault_log: FaultLog | None = None
         self.fault_scheduler: FaultScheduler | None = None
         self._fault_task: asyncio.Task[None] | None = None

@@ -219,6 +219,32 @@ class FaultScheduler:
 
 
 # -- what each kind does to an emulated robot ------------------------------------------------
+NEEDS = {
+    "lidar_stall": {"lidar"},
+    "lidar_corrupt": {"lidar"},
+    "slow_lidar": {"lidar"},
+    "unplug": {"opencr", "lidar", "motors"},
+    "reboot": {"opencr"},
+    "bus_off": {"can"},
+    "time_jump": {"opencr", "lidar"},
+}
+
+
+def check_devices(faults: tuple[ScheduledFault, ...], devices: set[str], lidar: str) -> None:
+    """ValueError when a scheduled kind has no device to act on (before anything starts)."""
+    for f in faults:
+        usable = NEEDS[f.kind] & devices
+        if f.kind == "slow_lidar" and lidar != "lds01":
+            usable = set()  # the LDS-02 has no rpm to slow down
+        if f.kind == "time_jump" and lidar != "lds02":
+            usable -= {"lidar"}  # the LDS-01 sends no timestamps
+        if not usable:
+            raise ValueError(
+                f"fault {f.kind}: the emulator has no device it acts on "
+                f"({' or '.join(sorted(NEEDS[f.kind]))}{', LDS-01' if f.kind == 'slow_lidar' else ''})"
+            )
+
+
 Action = tuple[Callable[..., dict[str, Any]], Callable[[dict[str, Any]], Any]]
 
 

@@ -254,6 +254,19 @@ async def test_can_bus_off_is_a_stall_then_the_encoders_come_back() -> None:
     assert counters["stalls"] >= 1 and counters["recoveries"] >= 1
 
 
+@pytest.mark.parametrize(
+    ("faults", "cfg"),
+    [("bus_off=10", {"opencr_link": Path("/tmp/x")}), ("reboot=10", {"lidar_link": Path("/tmp/x")}),
+     ("slow_lidar=10", {"lidar_link": Path("/tmp/x"), "lidar": "lds02"}),
+     ("time_jump=10", {"lidar_link": Path("/tmp/x")})],
+)  # fmt: skip
+def test_a_kind_without_its_device_stops_the_emulator_before_it_starts(
+    faults: str, cfg: dict[str, Any]
+) -> None:
+    with pytest.raises(ValueError, match=faults.split("=")[0]):
+        EmulatedRobot(EmulatorConfig(faults=faults, **cfg))
+
+
 def test_a_kind_without_its_device_is_refused() -> None:
     with pytest.raises(ValueError, match="bus_off"):
         FaultScheduler((ScheduledFault("bus_off", 10, 1),), {}, FaultLog())

@@ -175,6 +175,8 @@ def _emulator_config(config: BridgeConfig, links: Path) -> EmulatorConfig:
         "world": config.sim.world,
         "lidar": config.devices.lidar_model,
         "lidar_link": links / "lidar",
+        "faults": config.sim.faults,
+        "fault_log": Path(config.sim.fault_log) if config.sim.fault_log else None,
     }
     if config.devices.encoders == "can":
         # python-can's in-process virtual bus, named per run so parallel sims never share one
@@ -200,7 +202,11 @@ async def _sim(shell: Shell) -> int:
                 patrol = default_patrol(_patrol_world(config.sim.world), _model(ecfg.model))
             except ValueError as exc:
                 raise UsageError(f"{exc}; use --drive zenoh") from exc
-        async with EmulatedRobot(ecfg) as emu:
+        try:
+            emulated = EmulatedRobot(ecfg)
+        except ValueError as exc:  # a --faults SPEC the emulator cannot take
+            raise UsageError(str(exc)) from exc
+        async with emulated as emu:
             return await _run_with(shell, emu, patrol)
 
 
