@@ -89,6 +89,8 @@ def _check_fleet_flags(config: BridgeConfig) -> None:
         raise ValueError("--record/--record-raw record one robot; not with --robots")
     if config.sim.start_pose is not None:
         raise ValueError("--start-pose is for one robot; a fleet's start poses are spread")
+    if config.sim.fault_log is not None:
+        raise ValueError("--fault-log logs one robot's faults; not with --robots")
     if config.estimator.initial_pose is not None:
         raise ValueError("--initial-pose is for one robot; each robot starts from its own pose")
 
@@ -112,6 +114,7 @@ def _fleet_config(config: BridgeConfig, link_dir: Path, count: int) -> FleetConf
         moving_obstacles=sim.moving_obstacles,
         world=sim.world,
         lidar=devices.lidar_model,
+        faults=sim.faults,  # every robot's devices get the same fault plan
     )
     model = devices.model or EmulatorConfig.model
     starts = None
