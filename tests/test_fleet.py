@@ -56,6 +56,33 @@ async def test_cmd_vel_reaches_only_its_robot_and_wildcard_puts_are_refused() ->
                 io.close()
 
 
+async def test_wildcard_puts_on_the_ros2_inputs_are_refused_too() -> None:
+    """--ros2 bridge: ``*/cmd_vel_ros`` reaches every robot's ROS 2 cmd_vel subscriber."""
+    from bridge.config import Ros2Settings
+    from bridge.net.ros2 import encode_twist
+
+    loop = asyncio.get_running_loop()
+    got: dict[str, list[CmdVel]] = {n: [] for n in NAMES[:2]}
+    twist = encode_twist(0.1, 0.2)
+    with session_pair() as (robots, operator, _):
+        ros2 = Ros2Settings(mode="bridge")
+        ios = [ZenohIO(robots, n, loop=loop, on_cmd_vel=got[n].append, ros2=ros2) for n in got]
+        try:
+            await asyncio.sleep(0.3)
+            operator.put("*/cmd_vel_ros", twist)
+            operator.put("tb3_2/cmd_vel_ros", twist)
+            await wait_for(lambda: got["tb3_2"], 5, "tb3_2's command")
+
+            def refused(io: ZenohIO) -> int:
+                return int(io.counters.rejected[("ros2_cmd_vel", "wildcard")])
+
+            await wait_for(lambda: [refused(io) for io in ios] == [1, 1], 5, "refusals")
+            assert got["tb3_1"] == [] and len(got["tb3_2"]) == 1
+        finally:
+            for io in ios:
+                io.close()
+
+
 async def test_fleet_table_adds_and_removes_robots_with_their_tokens() -> None:
     with session_pair() as (robots, viewer, _):
         table = FleetTable()

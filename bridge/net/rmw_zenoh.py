@@ -288,10 +288,12 @@ class RmwZenohOutput(Ros2Output):
             decoder = (
                 decode_twist_stamped if f"/{stamped}/" in str(sample.key_expr) else decode_twist
             )
-            self._deliver("ros2_cmd_vel", decoder, sample.payload)
+            self._deliver("ros2_cmd_vel", decoder, sample.payload, str(sample.key_expr))
 
         def on_initialpose(sample: zenoh.Sample) -> None:
-            self._deliver("ros2_initialpose", decode_initialpose, sample.payload)
+            self._deliver(
+                "ros2_initialpose", decode_initialpose, sample.payload, str(sample.key_expr)
+            )
 
         s = self._session
         liveliness = s.liveliness()

@@ -352,7 +352,7 @@ OUTBOUND = (POSE, ODOM, SCAN, PARTICLES, MAP)
 
 # Zenoh thread → loop hand-off: (source name, decoder, payload bytes)
 # (source, decoder, payload): ZenohIO's inbound gate, called on a Zenoh thread
-Deliver = Callable[[str, Callable[[bytes], Any], "bytes | zenoh.ZBytes"], None]
+Deliver = Callable[[str, Callable[[bytes], Any], "bytes | zenoh.ZBytes", "str | None"], None]
 
 
 class _Put(Protocol):
@@ -458,7 +458,9 @@ class BridgeOutput(Ros2Output):
 
     def _declare_subscribers(self) -> list[Any]:
         def on(source: str, decoder: Callable[[bytes], Any]) -> Callable[[zenoh.Sample], None]:
-            return lambda sample: self._deliver(source, decoder, sample.payload)
+            return lambda sample: self._deliver(
+                source, decoder, sample.payload, str(sample.key_expr)
+            )
 
         return [
             self._session.declare_subscriber(self.key(CMD_VEL), on("ros2_cmd_vel", decode_twist)),
