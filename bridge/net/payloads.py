@@ -34,6 +34,7 @@ __all__ = [
     "InboundCounters",
     "InitialPoseCommand",
     "PayloadError",
+    "PoseQuality",
     "ScanLike",
     "encode_ground_truth",
     "encode_odom",
@@ -201,22 +202,40 @@ def encode_pose(
     covariance: Sequence[float],
     seq: int,
     frame_id: str = "map",
+    quality: PoseQuality | None = None,
 ) -> bytes:
-    """``NS/pose``: the estimate at the time of the scan it was computed from."""
+    """``NS/pose``: the estimate at the time of the scan it was computed from; with
+    ``quality`` also ``fit``, ``w_ratio`` and ``lost`` (docs/estimator.md, "Knowing when it
+    is lost"; NaN as null)."""
     cov = _num_list(covariance)
     if len(cov) != 36:
         raise ValueError(f"covariance must have 36 entries, got {len(cov)}")
-    return _dumps(
-        {
-            "stamp": _num(stamp),
-            "frame_id": frame_id,
-            "x": _num(x),
-            "y": _num(y),
-            "yaw": _num(normalize_angle(yaw)),
-            "covariance": cov,
-            "seq": int(seq),
+    doc: dict[str, Any] = {
+        "stamp": _num(stamp),
+        "frame_id": frame_id,
+        "x": _num(x),
+        "y": _num(y),
+        "yaw": _num(normalize_angle(yaw)),
+        "covariance": cov,
+        "seq": int(seq),
+    }
+    if quality is not None:
+        doc |= {
+            "fit": _num(quality.fit, 3),
+            "w_ratio": _num(quality.w_ratio, 4),
+            "lost": bool(quality.lost),
         }
-    )
+    return _dumps(doc)
+
+
+@dataclass(frozen=True, slots=True)
+class PoseQuality:
+    """The localization-quality fields of ``NS/pose``: share of beams the map explains at
+    the estimate, w_fast / w_slow, and the lost state."""
+
+    fit: float
+    w_ratio: float
+    lost: bool
 
 
 def encode_odom(

@@ -36,7 +36,7 @@ import zenoh
 
 from bridge.config import BridgeConfig
 from bridge.logs.record import ServiceRecording
-from bridge.net.payloads import CmdVel, InitialPoseCommand
+from bridge.net.payloads import CmdVel, InitialPoseCommand, PoseQuality
 from bridge.net.security import exposure_warning
 from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
 from bridge.service.localizer import (
@@ -420,7 +420,10 @@ class BridgeService:
 
     def _publish(self, result: PoseResult, t_last_byte: float | None) -> None:
         assert self.io is not None
-        seq = self.io.publish_pose(result.stamp, result.x, result.y, result.yaw, result.covariance)
+        quality = PoseQuality(result.fit, result.w_ratio, result.lost)
+        seq = self.io.publish_pose(
+            result.stamp, result.x, result.y, result.yaw, result.covariance, quality
+        )
         latency = (self.clock() - t_last_byte) * 1000.0 if t_last_byte is not None else None
         if latency is not None:
             self.latencies_ms.append(latency)

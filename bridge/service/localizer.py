@@ -27,6 +27,8 @@ import numpy as np
 from drivers.samples import OdometrySample
 from estimator.maps import OccupancyGrid
 from estimator.mcl import CycleResult, MCLConfig, MonteCarloLocalization
+from estimator.mcl.quality import LocalizationQuality, QualityConfig, QualityMonitor, beam_fit
+from estimator.mcl.recovery import RecoveryConfig, ScanResetting
 from estimator.raycast import RayCaster, make_ray_caster
 from estimator.sensors import BeamModel, BeamModelParams
 from tb3_common.angles import wrap_angle
@@ -249,6 +251,12 @@ class PoseResult:
     weights: np.ndarray | None = None
     deskewed: bool = False  # the scan was deskewed before weighting
     log_w_avg: float = math.nan  # the cycle's log average likelihood (NaN: not weighted)
+    # localization quality (estimator/mcl/quality.py): share of beams the map explains at the
+    # estimate, w_fast / w_slow, the lost state; injected: scan-consistent poses put in
+    fit: float = math.nan
+    w_ratio: float = math.nan
+    lost: bool = False
+    injected: int = 0
 
 
 def cov3_from_ros(covariance: Sequence[float]) -> np.ndarray:
@@ -303,6 +311,8 @@ class Localizer:
         max_beams: int = DEFAULT_MAX_BEAMS,
         sensor_model: BeamModel | None = None,
         caster: RayCaster | None = None,
+        quality: QualityConfig | None = None,
+        recovery: RecoveryConfig | None = None,
     ) -> None:
         self.grid = grid
         if sensor_model is None:
@@ -321,6 +331,8 @@ class Localizer:
         # OccupancyGrid is frozen: its fields are read-only, which the FreeSpaceMap protocol's
         # plain attributes do not admit for mypy (estimator/mcl/filter.py)
         self.mcl = MonteCarloLocalization(grid, self.sensor_model, config or MCLConfig())  # type: ignore[arg-type]
+        self.monitor = QualityMonitor(quality)
+        self.recovery = ScanResetting(self.mcl, recovery)
         self.scans = 0
         self.weighted_scans = 0
         self.searching_scans = 0  # weighted while standing still, unconverged (roughened)
@@ -338,11 +350,15 @@ class Localizer:
         nav2_amcl's default spread when None; the next scan is weighted."""
         self.mcl.initialize_gaussian(mean, INITIAL_POSE_COVARIANCE if cov is None else cov)
         self.initializations += 1
+        self.monitor.reset()
+        self.recovery.trust(np.asarray(mean, dtype=np.float64))
 
     def initialize_global(self) -> None:
         """Particles uniform over the map's free space; the next scan is weighted."""
         self.mcl.initialize_global()
         self.initializations += 1
+        self.monitor.reset()
+        self.recovery.anchor = None
 
     def scan_update(
         self,
@@ -365,9 +381,31 @@ class Localizer:
         self.scans += 1
         self.weighted_scans += result.weighted
         self.searching_scans += result.searching
+        injected = self._watch(result, ranges, angles)
         return self._result(
-            stamp, "mcl", result, started, with_particles, deskewed=motion is not None
+            stamp, "mcl", result, started, with_particles, deskewed=motion is not None,
+            injected=injected,
+        )  # fmt: skip
+
+    def _watch(self, result: CycleResult, ranges: np.ndarray, angles: np.ndarray) -> int:
+        """The quality of the estimate against this scan (weighted or not: a filter whose
+        odometry stands still while the robot moves is not weighted, and its scans show it);
+        while lost (and once tracked), inject scan-consistent poses (estimator/mcl/recovery.py)
+        and weight the next scan whatever the motion; how many went in."""
+        est = result.estimate
+        pose = np.array([est.x, est.y, est.yaw])
+        q = self.monitor.observe(
+            beam_fit(self.sensor_model, pose, ranges, angles, self.monitor.config.k_sigma),
+            result.log_w_avg,
         )
+        if not q.lost:
+            if q.fit >= self.monitor.config.found_fit:
+                self.recovery.trust(pose)
+            return 0
+        if self.recovery.anchor is None:  # never tracked (a global start): the filter searches
+            return 0
+        self.mcl.force_update()
+        return self.recovery.inject(ranges, angles, q.lost_scans)
 
     def odometry_update(self, stamp: float, odom: tuple[float, float, float]) -> PoseResult:
         """The lidar is down: follow odometry alone; the spread grows with the motion noise."""
@@ -384,8 +422,10 @@ class Localizer:
         started: float,
         with_particles: bool,
         deskewed: bool = False,
+        injected: int = 0,
     ) -> PoseResult:
         est = cycle.estimate if cycle is not None else self.mcl.estimate()
+        q: LocalizationQuality = self.monitor.quality()
         self.last_compute_ms = (time.perf_counter() - started) * 1000.0
         return PoseResult(
             stamp=stamp,
@@ -402,6 +442,10 @@ class Localizer:
             weights=self.mcl.weights.copy() if with_particles else None,
             deskewed=deskewed,
             log_w_avg=cycle.log_w_avg if cycle is not None else math.nan,
+            fit=q.fit,
+            w_ratio=q.ratio,
+            lost=q.lost,
+            injected=injected,
         )
 
     def status(self) -> dict[str, Any]:
@@ -417,4 +461,17 @@ class Localizer:
             "max_range_m": self.sensor_model.params.max_range,
             "laser_pose": self.sensor_model.laser_pose,
             **(self.mcl.status() if self.initialized else {}),
+            **self.quality_status(),
+        }
+
+    def quality_status(self) -> dict[str, Any]:
+        """The quality figures for NS/status (NaN as None: JSON has no NaN)."""
+        q = self.monitor.quality()
+        return {
+            "fit": None if math.isnan(q.fit) else round(q.fit, 3),
+            "w_ratio": None if math.isnan(q.ratio) else round(q.ratio, 3),
+            "lost": q.lost,
+            "times_lost": self.monitor.times_lost,
+            "recovery_injections": self.recovery.injections,
+            "recovery_particles": self.recovery.injected_particles,
         }

@@ -153,7 +153,9 @@ def _status_line(
         f"est ({r.x:+.2f}, {r.y:+.2f}, {math.degrees(r.yaw):+4.0f}°)  "
         f"err {100 * err:4.1f} cm {math.degrees(err_yaw):4.1f}°  "
         f"{st['pose']['rate_hz']:3.1f} Hz  latency {fmt_ms(st['pose']['latency_ms']['p50'])} ms  {source}"
+        f"  fit {r.fit:4.2f}{'  LOST' if r.lost else ''}"
     )
+    doc["quality"] = {"fit": None if math.isnan(r.fit) else r.fit, "lost": r.lost}
     if (note := overload_note(st)) is not None:
         line += "  " + note
     return line, doc
