@@ -45,7 +45,7 @@ class QualityConfig:
     """
 
     k_sigma: float = 2.0
-    window: int = 5
+    window: int = 10
     lost_fit: float = 0.5
     found_fit: float = 0.7
     alpha_slow: float = 0.01
