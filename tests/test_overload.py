@@ -157,14 +157,16 @@ def _errors(poses: list[PoseEvent], dev: Devices, t0: float, t1: float) -> np.nd
 
 
 def _stopped_after(dev: Devices, t: float) -> float | None:
-    """Seconds from ``t`` until the true robot stays still (< 1 cm/s over 0.2 s)."""
+    """Seconds from ``t`` until the true robot is still (< 1 cm/s and < 0.02 rad/s over 0.2 s)."""
     samples = [s for s in list(dev.truth) if s[0] >= t]
-    for i, (ts, x, y, _) in enumerate(samples):
+    for i, (ts, x, y, yaw) in enumerate(samples):
         later = [s for s in samples[i:] if s[0] <= ts + 0.2]
-        if later[-1][0] - ts < 0.15:
-            return None
-        moved = math.hypot(later[-1][1] - x, later[-1][2] - y)
-        if moved / (later[-1][0] - ts) < 0.01:
+        span = later[-1][0] - ts
+        if span < 0.15:
+            continue  # the emulator's own thread ran late: too few samples here
+        moved = math.hypot(later[-1][1] - x, later[-1][2] - y) / span
+        turned = abs(math.atan2(math.sin(later[-1][3] - yaw), math.cos(later[-1][3] - yaw))) / span
+        if moved < 0.01 and turned < 0.02:
             return ts - t
     return None
 
