@@ -282,9 +282,7 @@ class ZenohIO:
     ) -> int:
         """``NS/pose`` (and ``amcl_pose`` with --ros2); returns the pose's ``seq``."""
         seq = next(self._pose_seq)
-        self._pose_pub.put(
-            payloads.encode_pose(stamp, x, y, yaw, covariance, seq, quality=quality)
-        )
+        self._pose_pub.put(payloads.encode_pose(stamp, x, y, yaw, covariance, seq, quality=quality))
         if self.ros2 is not None:
             self.ros2.publish_pose(stamp, x, y, yaw, covariance)
         return seq
