@@ -60,6 +60,7 @@ KINDS_EVERY_S = {
     "reboot": 420,
     "slow_lidar": 330,
     "time_jump": 390,
+    "bus_off": 240,  # mode can only
 }
 KINDS_FOR_S = {
     "lidar_stall": 3,
@@ -68,7 +69,11 @@ KINDS_FOR_S = {
     "reboot": 2,
     "slow_lidar": 8,
     "time_jump": 5,
+    "bus_off": 1,
 }
+# mode can: CAN encoders and the lidar, no OpenCR (no reboot, no DYNAMIXEL replies, and an
+# LDS-01 has no clock to step)
+CAN_LESS = {"reboot", "time_jump"}
 KINDS_FOR_S_SHORT = {
     **KINDS_FOR_S,
     "lidar_stall": 2,
@@ -78,14 +83,18 @@ KINDS_FOR_S_SHORT = {
 }
 
 
-def default_faults(minutes: float, after_s: float) -> str:
+def default_faults(minutes: float, after_s: float, mode: str = "run") -> str:
     """Per-reply CRC damage all the time, and every scheduled kind: a run of 10 minutes or more
     meets each kind every 4.5-7 minutes; a shorter one gets the periods shrunk (and short
     windows), so that a 1-minute run still meets most kinds once, in whatever order the seed."""
     scale = min(1.0, minutes / 10.0)
     durations = KINDS_FOR_S if scale == 1.0 else KINDS_FOR_S_SHORT
-    parts = ["corrupt=400", f"after={after_s:g}", f"gap={WINDOW_GAP_S:g}"]
+    parts = [f"after={after_s:g}", f"gap={WINDOW_GAP_S:g}"]
+    if mode != "can":
+        parts.insert(0, "corrupt=400")
     for kind, every in KINDS_EVERY_S.items():
+        if (kind in CAN_LESS) if mode == "can" else kind == "bus_off":
+            continue
         parts.append(f"{kind}={max(every * scale, 10.0):g}:{durations[kind]:g}")
     return ",".join(parts)
 
@@ -156,7 +165,18 @@ class Soak:
         fault_flags = ["--faults", faults, "--fault-log", str(self.fault_log), "--seed", str(seed)]
         self.argv: dict[str, list[str]] = {}
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        if mode == "run":
+        can = f"socketcand:127.0.0.1:{free_port()}"
+        if mode == "can":
+            self.argv["emulator"] = [py, "-m", "firmware_sim", "--can", can,
+                                     "--lidar-link", str(workdir / "lidar"), *fault_flags,
+                                     "--zenoh-listen", emu_ep, *zenoh_flags]  # fmt: skip
+            self.argv["bridge"] = [py, "-m", "bridge.cli", "run", "--can", can, "--model", "burger",
+                                   "--lidar", str(workdir / "lidar"),
+                                   "--initial-pose=" + ",".join(f"{v:g}" for v in START_POSE),
+                                   "--zenoh-listen", bridge_ep, *zenoh_flags, "--view", "off", "--json"]  # fmt: skip
+            self.procs["emulator"] = self._spawn("emulator")
+            self._wait_path(workdir / "lidar", 60.0)
+        elif mode == "run":
             self.argv["emulator"] = [py, "-m", "firmware_sim", "--opencr-link", str(workdir / "opencr"),
                                      "--lidar-link", str(workdir / "lidar"), *fault_flags,
                                      "--zenoh-listen", emu_ep, *zenoh_flags]  # fmt: skip
@@ -170,13 +190,13 @@ class Soak:
             self.argv["bridge"] = [py, "-m", "bridge.cli", "sim", "--drive", "zenoh", *fault_flags,
                                    "--zenoh-listen", bridge_ep, *zenoh_flags, "--view", "off", "--json"]  # fmt: skip
         else:
-            raise ValueError(f"mode {mode!r}: run or sim")
+            raise ValueError(f"mode {mode!r}: run, can or sim")
         self.procs["bridge"] = self._spawn("bridge")
         self.bridge = self.procs["bridge"]
         self.watch = Watch()
         cfg = zenoh.Config()
         cfg.insert_json5("mode", '"peer"')
-        endpoints = [emu_ep, bridge_ep] if mode == "run" else [bridge_ep]
+        endpoints = [bridge_ep] if mode == "sim" else [emu_ep, bridge_ep]
         cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
         cfg.insert_json5("scouting/multicast/enabled", "false")
         self.session = zenoh.open(cfg)
@@ -315,7 +335,7 @@ def run_soak(
     """The whole soak (also called in-process by tests/test_soak.py); returns the report."""
     workdir = Path(tempfile.mkdtemp(prefix="tb3-soak-"))
     after_s = 60.0  # the bridge's start-up on a loaded machine, then SETTLE_S of clean tracking
-    spec = faults or default_faults(minutes, after_s)
+    spec = faults or default_faults(minutes, after_s, mode)
     out(f"faults: {spec}")
     soak = Soak(workdir, spec, seed, mode)
     t_emu = time.time()
@@ -387,8 +407,8 @@ def main() -> int:
     ap.add_argument(
         "--faults", help="the emulator's --faults (default: every kind, scaled to --minutes)"
     )
-    ap.add_argument("--mode", choices=("run", "sim"), default="run",
-                    help="run: python -m firmware_sim + tb3-bridge run (default); sim: tb3-bridge sim")  # fmt: skip
+    ap.add_argument("--mode", choices=("run", "can", "sim"), default="run",
+                    help="run: python -m firmware_sim + tb3-bridge run (default); can: the same with CAN encoders instead of the OpenCR; sim: tb3-bridge sim")  # fmt: skip
     ap.add_argument("--json", type=Path, metavar="OUT", help="write the whole report as JSON")
     args = ap.parse_args()
 
