@@ -1,6 +1,6 @@
 """A soak with faults: the emulator failing on a seeded timetable, the bridge driven through it.
 
-    .venv/bin/python benchmarks/soak.py --minutes 60 [--seed 0] [--json OUT.json]
+    .venv/bin/python benchmarks/soak.py --minutes 60 [--mode run|can|sim] [--seed 0] [--json OUT.json]
 
 Starts ``python -m firmware_sim`` (OpenCR + LDS-01 on PTYs, the true pose on Zenoh) with
 scheduled faults (docs/firmware_sim.md, "Faults") and ``tb3-bridge run`` against its links, then
@@ -8,7 +8,9 @@ drives the robot over Zenoh (NS/cmd_vel from the TurtleBot3 World patrol, steere
 pose). Every minute it prints a progress line; at the end: faults injected per kind, recoveries
 and time to recover, poses lost outside fault windows, the bridge's and the emulator's RSS / fds /
 threads (from /proc) and the bridge's asyncio tasks (NS/status) at start and end, and the pose
-error outside fault windows. docs/reliability.md ("Soak") says how each figure is computed.
+error outside fault windows. ``--mode can`` uses CAN encoders instead of the OpenCR, ``--mode sim``
+runs ``tb3-bridge sim`` with the same faults. docs/reliability.md ("Soak") says how each figure is
+computed.
 """
 
 from __future__ import annotations
@@ -84,7 +86,8 @@ KINDS_FOR_S_SHORT = {
 
 
 def default_faults(minutes: float, after_s: float, mode: str = "run") -> str:
-    """Per-reply CRC damage all the time, and every scheduled kind: a run of 10 minutes or more
+    """Per-reply CRC damage all the time (not in mode can: no DYNAMIXEL device), and every
+    scheduled kind the mode's devices allow: a run of 10 minutes or more
     meets each kind every 4.5-7 minutes; a shorter one gets the periods shrunk (and short
     windows), so that a 1-minute run still meets most kinds once, in whatever order the seed."""
     scale = min(1.0, minutes / 10.0)
