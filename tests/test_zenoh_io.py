@@ -281,6 +281,9 @@ async def test_initialpose_pose_and_global() -> None:
     with open_session(loopback_config()) as s:
         io = ZenohIO(s, "tb3", loop=asyncio.get_running_loop(), on_initialpose=got.append)
         s.put("tb3/initialpose", json.dumps({"x": 1.0, "y": -2.0, "yaw": 0.5, "covariance": COV}))
+        # one at a time: a pose that a newer one replaces before the loop reads it is only
+        # counted as superseded (the inbound gate's latest-value hand-off)
+        await wait_for(lambda: len(got) == 1, what="the first initial pose")
         s.put("tb3/initialpose", b'{"global": true}')
         s.put("tb3/initialpose", b'{"x": 1.0, "y": 2.0}')
         await wait_for(
