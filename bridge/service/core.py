@@ -257,7 +257,8 @@ class BridgeService:
         end = job.scan.stamp_end
         waiting_since = time.monotonic()
         while (latest := self.odometry.latest) is not None and end - latest.stamp > ODOM_GAP_S:
-            if self.clock() - latest.stamp > ODOM_DOWN_S:
+            driver = self.wheels.driver
+            if driver is None or not driver.connected or self.clock() - latest.stamp > ODOM_DOWN_S:
                 break  # the wheel source is down: nothing to wait for (docs/bridge.md)
             if time.monotonic() - waiting_since > ODOM_WAIT_S:
                 self.odometry_waits_expired += 1
