@@ -97,8 +97,8 @@ def _bad_cdr(rng: random.Random) -> bytes:
     kind = rng.randrange(5)
     if kind == 0:  # a truncated Twist
         return header + struct.pack("<3d", 0.1, 0.0, 0.0)[: rng.randrange(24)]
-    if kind == 1:  # a big-endian / unknown encapsulation
-        return bytes([0x00, rng.choice([0x00, 0x02, 0x07, 0xFF]), 0, 0]) + bytes(48)
+    if kind == 1:  # an encapsulation kind that no CDR flavour uses (00 00 / 00 01 are valid)
+        return bytes([rng.choice([0x12, 0x7F, 0xFF]), rng.randrange(256), 0, 0]) + bytes(48)
     if kind == 2:  # a frame_id string claiming 4 GB
         return header + struct.pack("<iII", 0, 0, 0xFFFFFFF0) + b"map"
     if kind == 3:  # NaN velocities
