@@ -62,6 +62,20 @@ class Window:
         return {k: v for k, v in self.__dict__.items()}
 
 
+def _max_rates(truth: np.ndarray, span_s: float = 0.5) -> tuple[float, float]:
+    """The largest true speed (m/s) and turn rate (rad/s) over any ``span_s`` of the window:
+    averaged over half a second, so the emulator's wheel-slip noise on single 40 ms steps does
+    not read as disobeying the clamp. ``truth``: (N, 4) [stamp, x, y, yaw]."""
+    t, yaw = truth[:, 0], np.unwrap(truth[:, 3])
+    j = np.searchsorted(t, t + span_s)
+    i = np.flatnonzero(j < len(t))
+    if i.size == 0:
+        return 0.0, 0.0
+    dt = t[j[i]] - t[i]
+    dist = np.hypot(truth[j[i], 1] - truth[i, 1], truth[j[i], 2] - truth[i, 2])
+    return float(np.max(dist / dt)), float(np.max(np.abs(yaw[j[i]] - yaw[i]) / dt))
+
+
 class AttackedSim:
     def __init__(self, workdir: Path, *extra: str) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -200,13 +214,7 @@ class AttackedSim:
             truth = np.array([p for p in self.truth if wall0 <= p[0] <= wall1])
             latest = self.status[-1][1] if self.status else {}
         gaps = np.diff(poses) if len(poses) > 1 else np.array([t1 - t0])
-        speed = turn = 0.0
-        if len(truth) > 2:
-            dt = np.diff(truth[:, 0])
-            ok = dt > 1e-3
-            speed = float(np.max(np.hypot(np.diff(truth[:, 1]), np.diff(truth[:, 2]))[ok] / dt[ok]))
-            dyaw = np.abs(np.angle(np.exp(1j * np.diff(truth[:, 3]))))
-            turn = float(np.max(dyaw[ok] / dt[ok]))
+        speed, turn = _max_rates(truth) if len(truth) > 2 else (0.0, 0.0)
         inbound1 = ((latest.get("zenoh") or {}).get("inbound")) or {}
         rejected: dict[str, dict[str, int]] = {}
         superseded: dict[str, int] = {}
