@@ -67,7 +67,7 @@ def test_cmd_vel_flood_from_two_peers(sim: AttackedSim) -> None:
 
 
 def test_big_payloads(sim: AttackedSim) -> None:
-    w = sim.attack(["big_payloads"], ATTACK_S)
+    w = sim.attack(["big_payloads"], 2 * ATTACK_S)  # Zenoh's 1 MB buffers take seconds to grow
     _keeps_working(w)
     for source in ("cmd_vel", "initialpose"):
         assert w.rejected[source].get("too_large", 0) > 0, w.summary()  # the 1 MB ones

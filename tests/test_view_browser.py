@@ -92,7 +92,7 @@ def test_page_shows_and_drives_the_sim(tmp_path: Path) -> None:
 
         # teleop: hold the up arrow; the emulated robot and the marker move ahead together
         wait_js(
-            page, "tb3view.robots.tb3.status.devices.wheels.connected", 30, "the wheels connected"
+            page, "tb3view.robots.tb3?.status?.devices?.wheels?.connected", 30, "the wheels connected"
         )
         page.click("#map")  # focus the page (a click, not a drag: no pan)
         page.evaluate("tb3view.follow = true")

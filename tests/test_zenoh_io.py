@@ -426,6 +426,8 @@ async def test_rmw_zenoh_layout_keys_attachments_and_tokens() -> None:
             )
             stamped_key = "0/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
             b.put(stamped_key, bytes(twist_stamped))
+            # one at a time: a command replaced before the loop read it is only superseded
+            await wait_for(lambda: len(cmds) == 1, what="the stamped cmd_vel over rmw keys")
             b.put(
                 "0/cmd_vel/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported",
                 encode_twist(-0.1, 0.0),

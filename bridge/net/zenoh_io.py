@@ -48,6 +48,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+# Inbound messages decoded per source and second, and the burst allowed above that: far more
+# than any teleop (10-50 Hz) or RViz sends; a flood beyond it is counted as rate_limited.
+INBOUND_RATE_HZ = 1000.0
+INBOUND_BURST = 200.0
+
 
 class ZenohSetupError(RuntimeError):
     """The Zenoh session cannot be opened (bad config file, port in use, no router reachable)."""
@@ -174,6 +179,7 @@ class ZenohIO:
         self._closed = False
         self._mailbox: dict[str, tuple[Callable[[Any], None], Any]] = {}
         self._mailbox_lock = threading.Lock()
+        self._tokens: dict[str, tuple[float, float]] = {}  # source → (tokens, last refill)
         json_enc = zenoh.Encoding.APPLICATION_JSON
         k = self.keys
         self._pose_pub: Any = ext.declare_advanced_publisher(
@@ -238,6 +244,10 @@ class ZenohIO:
                 raise PayloadError(
                     "too_large", f"{len(payload)} bytes exceed {payloads.MAX_INBOUND_BYTES}"
                 )
+            if not self._budget(source):
+                raise PayloadError(
+                    "rate_limited", f"more than {INBOUND_RATE_HZ:.0f} {source} messages a second"
+                )
             value = decoder(payload if isinstance(payload, bytes) else payload.to_bytes())
             handler = self._on_cmd_vel if isinstance(value, CmdVel) else self._on_initialpose
             if handler is None:  # e.g. --cmd-vel off: motion input is refused, not ignored
@@ -254,6 +264,17 @@ class ZenohIO:
             return
         with contextlib.suppress(RuntimeError):  # loop closed: we are shutting down
             self._loop.call_soon_threadsafe(self._drain, source)
+
+    def _budget(self, source: str) -> bool:
+        """A token bucket per source (INBOUND_RATE_HZ, INBOUND_BURST): a flood beyond it is
+        counted without being decoded, so it cannot take the bridge's CPU."""
+        now = time.monotonic()
+        with self._mailbox_lock:
+            tokens, last = self._tokens.get(source, (INBOUND_BURST, now))
+            tokens = min(INBOUND_BURST, tokens + (now - last) * INBOUND_RATE_HZ)
+            allowed = tokens >= 1.0
+            self._tokens[source] = (tokens - 1.0 if allowed else tokens, now)
+        return allowed
 
     def _drain(self, source: str) -> None:
         """On the loop: hand the newest valid command of ``source`` to the service."""
