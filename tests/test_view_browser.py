@@ -233,7 +233,9 @@ def test_lidar_down_shows_the_odometry_only_pose(tmp_path: Path) -> None:
             wait_js(
                 page, "tb3view.markers.tb3 && tb3view.markers.tb3.odometry", 20, "odometry only"
             )
-            assert page.is_visible("#banner") and "odometry" in page.inner_text("#banner")
+            # the banner is drawn on the next frame after the pose (at most 20 redraws a second)
+            page.wait_for_selector("#banner", state="visible", timeout=5000)
+            assert "odometry" in page.inner_text("#banner")
             assert "odometry only" in page.inner_text("#source")
             assert "DOWN" in page.inner_text("#devices") and "gone" in page.inner_text("#devices")
     finally:
