@@ -21,7 +21,7 @@ VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 STAMP = VENV / ".tb3-installed"
-PACKAGES = ["bridge", "drivers", "estimator", "firmware_sim"]
+PACKAGES = ["bridge", "drivers", "estimator", "firmware_sim", "tb3_common"]
 
 
 def run(*cmd: str | Path) -> None:
