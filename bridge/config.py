@@ -282,10 +282,13 @@ class BridgeConfig:
     replay: ReplaySettings = field(default_factory=ReplaySettings)
     record: RecordSettings = field(default_factory=RecordSettings)
     view: ViewSettings = field(default_factory=ViewSettings)
-    # passed to estimator.mcl.MCLConfig / estimator.sensors.BeamModelParams as keyword
-    # arguments (TOML sections [mcl] and [beam_model]); their defaults live there
+    # passed as keyword arguments to estimator.mcl.MCLConfig, estimator.sensors.BeamModelParams,
+    # estimator.mcl.QualityConfig and RecoveryConfig (TOML sections [mcl], [beam_model],
+    # [quality], [recovery]); their defaults live there
     mcl: dict[str, Any] = field(default_factory=dict)
     beam_model: dict[str, Any] = field(default_factory=dict)
+    quality: dict[str, Any] = field(default_factory=dict)
+    recovery: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.command:
@@ -301,15 +304,22 @@ class BridgeConfig:
 
 
 # free-form sections handed to the estimator's own parameter classes
-ESTIMATOR_SECTIONS = ("mcl", "beam_model")
+ESTIMATOR_SECTIONS = ("mcl", "beam_model", "quality", "recovery")
 
 
 def _estimator_sections() -> dict[str, type]:
     # imported only to validate those sections: the CLI must start without the estimator
     from estimator.mcl import MCLConfig
+    from estimator.mcl.quality import QualityConfig
+    from estimator.mcl.recovery import RecoveryConfig
     from estimator.sensors import BeamModelParams
 
-    return {"mcl": MCLConfig, "beam_model": BeamModelParams}
+    return {
+        "mcl": MCLConfig,
+        "beam_model": BeamModelParams,
+        "quality": QualityConfig,
+        "recovery": RecoveryConfig,
+    }
 
 
 SECTIONS: dict[str, type] = {

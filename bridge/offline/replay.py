@@ -39,6 +39,8 @@ from bridge.service.localizer import (
 from estimator.evaluation import interpolate_poses
 from estimator.maps import OccupancyGrid
 from estimator.mcl import MCLConfig
+from estimator.mcl.quality import QualityConfig
+from estimator.mcl.recovery import RecoveryConfig
 from estimator.raycast import make_ray_caster
 from estimator.sensors import BeamModelParams
 
@@ -83,6 +85,8 @@ class ReplayOptions:
     max_range: float | None = None  # None: the first scan's range_max
     mcl: Mapping[str, Any] = field(default_factory=dict)  # MCLConfig keywords ([mcl])
     beam_model: Mapping[str, Any] = field(default_factory=dict)  # BeamModelParams ([beam_model])
+    quality: Mapping[str, Any] = field(default_factory=dict)  # QualityConfig ([quality])
+    recovery: Mapping[str, Any] = field(default_factory=dict)  # RecoveryConfig ([recovery])
     ray_caster: str = "auto"  # auto | lut | march | exact (estimator.raycast.make_ray_caster)
     deskew: bool = True  # as the service: a bridge recording's scans as it deskewed them
     start: float = 0.0  # s after the log's first scan
@@ -129,10 +133,13 @@ def build_localizer(
     mcl: Mapping[str, Any] | None = None,
     beam_model: Mapping[str, Any] | None = None,
     ray_caster: str = "auto",
+    quality: Mapping[str, Any] | None = None,
+    recovery: Mapping[str, Any] | None = None,
 ) -> Localizer:
     """The service's localizer (bridge/service/localizer.py), configured as the service does.
 
-    mcl / beam_model: the [mcl] / [beam_model] keywords (MCLConfig, BeamModelParams);
+    mcl / beam_model / quality / recovery: the keywords of those TOML sections (MCLConfig,
+    BeamModelParams, QualityConfig, RecoveryConfig);
     particles and seed override theirs (None: keep). z_max is ``max_range`` unless
     beam_model says otherwise, as in the service; the ray caster is the one
     ``make_ray_caster`` chooses for ``ray_caster`` ("auto": the service's choice).
@@ -146,6 +153,8 @@ def build_localizer(
         config = MCLConfig(**mcl_kw)
         params = BeamModelParams(**{"max_range": float(max_range), **dict(beam_model or {})})
         caster = make_ray_caster(grid, params.max_range, ray_caster)
+        quality_config = QualityConfig(**dict(quality or {}))
+        recovery_config = RecoveryConfig(**dict(recovery or {}))
     except (TypeError, ValueError) as exc:
         raise ReplayError(f"estimator settings: {exc}") from exc
     return Localizer(
@@ -157,6 +166,8 @@ def build_localizer(
         beam_params=dict(beam_model or {}),
         max_beams=beams,
         caster=caster,
+        quality=quality_config,
+        recovery=recovery_config,
     )
 
 
@@ -306,6 +317,8 @@ def replay_log(
         seed=opts.seed,
         mcl=opts.mcl,
         beam_model=opts.beam_model,
+        quality=opts.quality,
+        recovery=opts.recovery,
         ray_caster=opts.ray_caster,
     )
     initial_fit = _initialize(loc, grid, opts, first, laser_pose, max_range)

@@ -106,6 +106,8 @@ def _replay(config: BridgeConfig) -> int:
         max_range=r.max_range,
         mcl=config.mcl,
         beam_model=config.beam_model,
+        quality=config.quality,
+        recovery=config.recovery,
         ray_caster=r.ray_caster,
         deskew=config.estimator.deskew,
         start=r.start,
