@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
@@ -143,11 +144,21 @@ def warm_ray_casting_cache() -> None:
     make_ray_caster(load_map(builtin_map_path()), 3.5, "auto")  # what the service and replay use
 
 
-@pytest.fixture
-def cpu_burners() -> Iterator[list[subprocess.Popen[bytes]]]:
-    """Two processes that each keep one core busy for the whole test (a loaded machine, e.g. a
-    2-core host running other work beside the bridge); always killed and reaped afterwards."""
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--cpu-burners",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the whole session with N processes that each keep one core busy beside it "
+        "(a loaded machine: `python3 dev.py test --cpu-burners 2`, or any real-time test file)",
+    )
+
+
+@contextmanager
+def _burning(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """``n`` processes that each keep one core busy; always killed and reaped afterwards."""
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
     try:
         yield burners
     finally:
@@ -155,3 +166,18 @@ def cpu_burners() -> Iterator[list[subprocess.Popen[bytes]]]:
             proc.kill()
         for proc in burners:
             proc.wait(10)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def session_cpu_burners(request: pytest.FixtureRequest) -> Iterator[None]:
+    """``--cpu-burners N``: the machine loaded for every test of the session."""
+    with _burning(max(0, int(request.config.getoption("--cpu-burners")))):
+        yield
+
+
+@pytest.fixture
+def cpu_burners() -> Iterator[list[subprocess.Popen[bytes]]]:
+    """Two processes that each keep one core busy for the whole test (a loaded machine, e.g. a
+    2-core host running other work beside the bridge), whatever ``--cpu-burners`` says."""
+    with _burning(2) as burners:
+        yield burners
