@@ -3,8 +3,9 @@ command table names these functions).
 
 Every flag that configures the bridge has the dotted name of its field in
 :class:`~bridge.config.BridgeConfig` as ``dest``; its default is shown from that class, where it
-is written once. Like bridge/offline/arguments.py (the offline tools' flags), this module
-imports nothing but argparse and bridge.config: ``tb3-bridge --help`` builds every parser.
+is written once. Each group is a table of rows (bridge/flags.py). Like
+bridge/offline/arguments.py (the offline tools' flags), this module imports nothing but
+argparse and bridge.config: ``tb3-bridge --help`` builds every parser.
 """
 
 from __future__ import annotations
@@ -22,6 +23,20 @@ from bridge.config import (
     TB3_MODELS,
     ZENOH_MODES,
     BridgeConfig,
+)
+from bridge.flags import (
+    BAUD,
+    COUNT,
+    ENDPOINTS,
+    ON_OFF,
+    PORT,
+    SECONDS,
+    SWITCH,
+    Flag,
+    add_flags,
+    choice,
+    path,
+    value,
 )
 from bridge.offline.arguments import replay_options
 
@@ -54,358 +69,167 @@ def config_options(
     p: argparse.ArgumentParser, *, namespace: bool = True, json: bool = True
 ) -> None:
     """--config and --log-level; --namespace and --json for the commands that use them."""
-    g = p.add_argument_group("configuration")
-    g.add_argument(
-        "--config",
-        metavar="FILE.toml",
-        type=Path,
-        dest="config_file",
-        help="read settings from a TOML file first; flags given here override it",
-    )
-    if namespace:
-        g.add_argument(
-            "--namespace",
-            metavar="NS",
-            dest="namespace",
-            help=f"first chunk(s) of every Zenoh key (default: {D.namespace})",
-        )
-    if json:
-        g.add_argument(
-            "--json",
-            action="store_const",
-            const=True,
-            dest="json",
-            help="print machine-readable JSON status lines on stdout instead of the live line",
-        )
-    g.add_argument(
-        "--log-level",
-        choices=LOG_LEVELS,
-        dest="log_level",
-        help=f"log messages on stderr from this level (default: {D.log_level})",
-    )
+    rows = [
+        Flag("--config", path("FILE.toml"), "config_file",
+             "read settings from a TOML file first; flags given here override it"),
+        Flag("--namespace", value("NS"), "namespace",
+             f"first chunk(s) of every Zenoh key (default: {D.namespace})"),
+        Flag("--json", SWITCH, "json",
+             "print machine-readable JSON status lines on stdout instead of the live line"),
+        Flag("--log-level", choice(LOG_LEVELS), "log_level",
+             f"log messages on stderr from this level (default: {D.log_level})"),
+    ]  # fmt: skip
+    skip = {"--namespace"} if not namespace else set()
+    skip |= {"--json"} if not json else set()
+    add_flags(p, "configuration", [f for f in rows if f.name not in skip])
+
+
+# the Zenoh session's flags; each command that has them shows its own help beside them
+ZENOH_FLAGS = (
+    Flag("--zenoh-listen", ENDPOINTS, "zenoh.listen",
+         "listen on ENDPOINT, e.g. tcp/0.0.0.0:7447 (repeatable; default: Zenoh's, any free port)"),
+    Flag("--zenoh-connect", ENDPOINTS, "zenoh.connect",
+         "connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)"),
+    Flag("--zenoh-config", path("FILE.json5"), "zenoh.config_file",
+         "a Zenoh config file passed through (routers, TLS, access control); flags win"),
+    Flag("--zenoh-mode", choice(ZENOH_MODES), "zenoh.mode",
+         "Zenoh session mode (default: the config file's, else peer)"),
+    Flag("--zenoh-multicast", ON_OFF, "zenoh.multicast_scouting",
+         "multicast scouting to find peers on the LAN (default: the config file's, else on)"),
+)  # fmt: skip
+CMD_VEL_FLAG = Flag(
+    "--cmd-vel", ON_OFF, "zenoh.cmd_vel",
+    "obey NS/cmd_vel (and the ROS 2 cmd_vel); off rejects every motion command "
+    "(default: on; docs/security.md)",
+)  # fmt: skip
 
 
 def zenoh_options(p: argparse.ArgumentParser, *, commands: bool = False) -> None:
     """The Zenoh session's flags; ``commands``: also --cmd-vel (a bridge that obeys NS/cmd_vel)."""
-    z = p.add_argument_group("Zenoh (one session per process; peer mode unless told otherwise)")
-    z.add_argument(
-        "--zenoh-listen",
-        metavar="ENDPOINT",
-        action="append",
-        dest="zenoh.listen",
-        help="listen on ENDPOINT, e.g. tcp/0.0.0.0:7447 (repeatable; default: Zenoh's, any free port)",
-    )
-    z.add_argument(
-        "--zenoh-connect",
-        metavar="ENDPOINT",
-        action="append",
-        dest="zenoh.connect",
-        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)",
-    )
-    z.add_argument(
-        "--zenoh-config",
-        metavar="FILE.json5",
-        type=Path,
-        dest="zenoh.config_file",
-        help="a Zenoh config file passed through (routers, TLS, access control); flags win",
-    )
-    z.add_argument(
-        "--zenoh-mode",
-        choices=ZENOH_MODES,
-        dest="zenoh.mode",
-        help="Zenoh session mode (default: the config file's, else peer)",
-    )
-    z.add_argument(
-        "--zenoh-multicast",
-        choices=("on", "off"),
-        dest="zenoh.multicast_scouting",
-        help="multicast scouting to find peers on the LAN (default: the config file's, else on)",
-    )
-    if commands:
-        z.add_argument(
-            "--cmd-vel",
-            choices=("on", "off"),
-            dest="zenoh.cmd_vel",
-            help="obey NS/cmd_vel (and the ROS 2 cmd_vel); off rejects every motion command "
-            "(default: on; docs/security.md)",
-        )
+    title = "Zenoh (one session per process; peer mode unless told otherwise)"
+    add_flags(p, title, [*ZENOH_FLAGS, CMD_VEL_FLAG] if commands else ZENOH_FLAGS)
 
 
 def recording_options(p: argparse.ArgumentParser) -> None:
-    rec = p.add_argument_group("recording (docs/offline.md)")
-    rec.add_argument(
-        "--record",
-        metavar="OUT",
-        type=Path,
-        dest="record.out",
-        help="record scans, odometry, IMU and poses as ROS 2 messages into a new rosbag2 "
-        "directory OUT (MCAP), for tb3-bridge replay, ros2 bag and Foxglove",
-    )
-    rec.add_argument(
-        "--record-raw",
-        metavar="DIR",
-        type=Path,
-        dest="record.raw",
-        help="record every serial device's bytes into DIR (python -m firmware_sim --replay-raw DIR)",
-    )
+    add_flags(p, "recording (docs/offline.md)", [
+        Flag("--record", path("OUT"), "record.out",
+             "record scans, odometry, IMU and poses as ROS 2 messages into a new rosbag2 "
+             "directory OUT (MCAP), for tb3-bridge replay, ros2 bag and Foxglove"),
+        Flag("--record-raw", path("DIR"), "record.raw",
+             "record every serial device's bytes into DIR (python -m firmware_sim --replay-raw DIR)"),
+    ])  # fmt: skip
 
 
 def ros2_options(p: argparse.ArgumentParser) -> None:
-    r = p.add_argument_group("ROS 2 (CDR messages besides the JSON keys)")
-    r.add_argument(
-        "--ros2",
-        choices=ROS2_MODES,
-        dest="ros2.mode",
-        help="off; bridge: zenoh-bridge-ros2dds keys under NS (NS/amcl_pose, ...); "
-        f"rmw_zenoh: rmw_zenoh keys, attachments and liveliness tokens (default: {D.ros2.mode})",
-    )
-    r.add_argument(
-        "--ros2-domain",
-        metavar="ID",
-        type=int,
-        dest="ros2.domain_id",
-        help=f"ROS_DOMAIN_ID for --ros2 rmw_zenoh (default: {D.ros2.domain_id})",
-    )
-    r.add_argument(
-        "--ros2-namespace",
-        metavar="NS",
-        dest="ros2.namespace",
-        help="ROS namespace of the rmw_zenoh topics (default: none: /amcl_pose, /odom, /scan ...)",
-    )
-    r.add_argument(
-        "--ros2-node",
-        metavar="NAME",
-        dest="ros2.node_name",
-        help=f"node name rmw_zenoh tools show (default: {D.ros2.node_name})",
-    )
-    r.add_argument(
-        "--ros2-distro",
-        choices=ROS2_DISTROS,
-        dest="ros2.distro",
-        help="jazzy: RIHS01 type hashes, TwistStamped cmd_vel; humble: TypeHashNotSupported, "
-        f"Twist cmd_vel (default: {D.ros2.distro})",
-    )
+    add_flags(p, "ROS 2 (CDR messages besides the JSON keys)", [
+        Flag("--ros2", choice(ROS2_MODES), "ros2.mode",
+             "off; bridge: zenoh-bridge-ros2dds keys under NS (NS/amcl_pose, ...); "
+             f"rmw_zenoh: rmw_zenoh keys, attachments and liveliness tokens (default: {D.ros2.mode})"),
+        Flag("--ros2-domain", value("ID", int), "ros2.domain_id",
+             f"ROS_DOMAIN_ID for --ros2 rmw_zenoh (default: {D.ros2.domain_id})"),
+        Flag("--ros2-namespace", value("NS"), "ros2.namespace",
+             "ROS namespace of the rmw_zenoh topics (default: none: /amcl_pose, /odom, /scan ...)"),
+        Flag("--ros2-node", value("NAME"), "ros2.node_name",
+             f"node name rmw_zenoh tools show (default: {D.ros2.node_name})"),
+        Flag("--ros2-distro", choice(ROS2_DISTROS), "ros2.distro",
+             "jazzy: RIHS01 type hashes, TwistStamped cmd_vel; humble: TypeHashNotSupported, "
+             f"Twist cmd_vel (default: {D.ros2.distro})"),
+    ])  # fmt: skip
 
 
 def estimator_options(p: argparse.ArgumentParser, *, initial_default: str) -> None:
-    e = p.add_argument_group("localization")
-    e.add_argument(
-        "--map",
-        metavar="MAP.yaml",
-        type=Path,
-        dest="estimator.map",
-        help="map_server YAML + image to localize on (default: the built-in TurtleBot3 World map)",
-    )
-    e.add_argument(
-        "--initial-pose",
-        metavar="X,Y,YAW|global",
-        dest="estimator.initial_pose",
-        help=f"initial pose guess in the map frame (m, m, rad), or global (default: {initial_default})",
-    )
-    e.add_argument(
-        "--particles",
-        metavar="N",
-        type=int,
-        dest="estimator.particles",
-        help="particle count (default: the estimator's MCLConfig)",
-    )
-    e.add_argument(
-        "--deskew",
-        choices=("on", "off"),
-        dest="estimator.deskew",
-        help="undo the robot's motion during each lidar revolution (default: on)",
-    )
+    add_flags(p, "localization", [
+        Flag("--map", path("MAP.yaml"), "estimator.map",
+             "map_server YAML + image to localize on (default: the built-in TurtleBot3 World map)"),
+        Flag("--initial-pose", value("X,Y,YAW|global"), "estimator.initial_pose",
+             f"initial pose guess in the map frame (m, m, rad), or global (default: {initial_default})"),
+        Flag("--particles", COUNT, "estimator.particles",
+             "particle count (default: the estimator's MCLConfig)"),
+        Flag("--deskew", ON_OFF, "estimator.deskew",
+             "undo the robot's motion during each lidar revolution (default: on)"),
+    ])  # fmt: skip
 
 
 def view_options(p: argparse.ArgumentParser, *, web_default: str, replay: bool = False) -> None:
     """The live views (README.md "Live view", "Foxglove")."""
-    v = p.add_argument_group("live views (README.md: Live view, Foxglove)")
-    v.add_argument(
-        "--view",
-        metavar="[HOST:]PORT|off",
-        nargs="?",
-        const="127.0.0.1:8080",
-        dest="view.web",
-        help=f"serve the live web page; --view alone: 127.0.0.1:8080 (default: {web_default})",
-    )
-    if not replay:
-        v.add_argument(
-            "--view-teleop",
-            action="store_const",
-            const=True,
-            dest="view.teleop",
-            help="let the page drive the robot (NS/cmd_vel: arrow keys, WASD, buttons; "
-            "in sim this means --drive zenoh)",
-        )
-    v.add_argument(
-        "--foxglove",
-        metavar="[HOST:]PORT",
-        nargs="?",
-        const="127.0.0.1:8765",
-        dest="view.foxglove",
-        help="a Foxglove WebSocket server (docs/foxglove-layout.json); alone: 127.0.0.1:8765",
-    )
-    if replay:
-        v.add_argument(
-            "--speed",
-            metavar="X",
-            type=float,
-            dest="view.speed",
-            help="play the log at X times real time (default: 1 with --view, else as fast as possible)",
-        )
+    view = Flag(
+        "--view", value("[HOST:]PORT|off"), "view.web",
+        f"serve the live web page; --view alone: 127.0.0.1:8080 (default: {web_default})",
+        {"nargs": "?", "const": "127.0.0.1:8080"},
+    )  # fmt: skip
+    teleop = Flag(
+        "--view-teleop", SWITCH, "view.teleop",
+        "let the page drive the robot (NS/cmd_vel: arrow keys, WASD, buttons; "
+        "in sim this means --drive zenoh)",
+    )  # fmt: skip
+    foxglove = Flag(
+        "--foxglove", value("[HOST:]PORT"), "view.foxglove",
+        "a Foxglove WebSocket server (docs/foxglove-layout.json); alone: 127.0.0.1:8765",
+        {"nargs": "?", "const": "127.0.0.1:8765"},
+    )  # fmt: skip
+    speed = Flag(
+        "--speed", value("X", float), "view.speed",
+        "play the log at X times real time (default: 1 with --view, else as fast as possible)",
+    )  # fmt: skip
+    rows = [view, foxglove, speed] if replay else [view, teleop, foxglove]
+    add_flags(p, "live views (README.md: Live view, Foxglove)", rows)
 
 
 def sim_arguments(p: argparse.ArgumentParser) -> None:
-    s = p.add_argument_group("simulation")
-    s.add_argument(
-        "--duration",
-        metavar="SECONDS",
-        type=float,
-        dest="sim.duration",
-        help="stop after this long and print a summary (default: until Ctrl-C)",
-    )
-    s.add_argument(
-        "--seed",
-        metavar="N",
-        type=int,
-        dest="sim.seed",
-        help=f"random seed (default: {D.sim.seed})",
-    )
-    s.add_argument(
-        "--model",
-        choices=TB3_MODELS,
-        dest="devices.model",
-        help="TurtleBot3 model (default: the emulator's, burger)",
-    )
-    s.add_argument(
-        "--lidar",
-        choices=LIDAR_MODELS,
-        dest="devices.lidar_model",
-        help=f"emulated lidar (default: {D.devices.lidar_model})",
-    )
-    s.add_argument(
-        "--encoders",
-        choices=ENCODER_SOURCES,
-        dest="devices.encoders",
-        help=f"wheel encoders from the OpenCR or from CAN encoders (default: {D.devices.encoders})",
-    )
-    s.add_argument(
-        "--world",
-        metavar="NAME|PATH",
-        dest="sim.world",
-        help=f"world the emulated lidar senses (default: {D.sim.world})",
-    )
-    s.add_argument(
-        "--drive",
-        choices=DRIVE_MODES,
-        dest="sim.drive",
-        help=f"patrol: scripted loop; zenoh: obey NS/cmd_vel (default: {D.sim.drive})",
-    )
-    s.add_argument(
-        "--start-pose",
-        metavar="X,Y,YAW",
-        dest="sim.start_pose",
-        help="where the emulated robot starts (default: the world's spawn point)",
-    )
-    s.add_argument(
-        "--moving-obstacles",
-        metavar="N",
-        dest="sim.moving_obstacles",
-        help="N seeded people (r 0.2 m, ~0.5 m/s) walking in the world: the beam model's "
-        f"unexpected objects (default: {D.sim.moving_obstacles})",
-    )
-    s.add_argument(
-        "--faults",
-        metavar="SPEC",
-        dest="sim.faults",
-        help="the emulator's faults, as python -m firmware_sim --faults (docs/firmware_sim.md)",
-    )
-    s.add_argument(
-        "--fault-log",
-        metavar="PATH",
-        dest="sim.fault_log",
-        help="append one JSON line per fault window start and end",
-    )
-    s.add_argument(
-        "--wheel-noise",
-        metavar="A1,A2,A3,A4",
-        dest="sim.wheel_noise",
-        help="wheel-speed noise α1..α4: std of each wheel's ground speed per |u_l|, "
-        "|u_r| (slip the encoders do not see; 0,0,0,0 for exact odometry) (default: "
-        + ",".join(f"{a:g}" for a in D.sim.wheel_noise)
-        + ")",
-    )
+    noise = ",".join(f"{a:g}" for a in D.sim.wheel_noise)
+    add_flags(p, "simulation", [
+        Flag("--duration", value("SECONDS", float), "sim.duration",
+             "stop after this long and print a summary (default: until Ctrl-C)"),
+        Flag("--seed", COUNT, "sim.seed", f"random seed (default: {D.sim.seed})"),
+        Flag("--model", choice(TB3_MODELS), "devices.model",
+             "TurtleBot3 model (default: the emulator's, burger)"),
+        Flag("--lidar", choice(LIDAR_MODELS), "devices.lidar_model",
+             f"emulated lidar (default: {D.devices.lidar_model})"),
+        Flag("--encoders", choice(ENCODER_SOURCES), "devices.encoders",
+             f"wheel encoders from the OpenCR or from CAN encoders (default: {D.devices.encoders})"),
+        Flag("--world", value("NAME|PATH"), "sim.world",
+             f"world the emulated lidar senses (default: {D.sim.world})"),
+        Flag("--drive", choice(DRIVE_MODES), "sim.drive",
+             f"patrol: scripted loop; zenoh: obey NS/cmd_vel (default: {D.sim.drive})"),
+        Flag("--start-pose", value("X,Y,YAW"), "sim.start_pose",
+             "where the emulated robot starts (default: the world's spawn point)"),
+        Flag("--moving-obstacles", value("N"), "sim.moving_obstacles",
+             "N seeded people (r 0.2 m, ~0.5 m/s) walking in the world: the beam model's "
+             f"unexpected objects (default: {D.sim.moving_obstacles})"),
+        Flag("--faults", value("SPEC"), "sim.faults",
+             "the emulator's faults, as python -m firmware_sim --faults (docs/firmware_sim.md)"),
+        Flag("--fault-log", value("PATH"), "sim.fault_log",
+             "append one JSON line per fault window start and end"),
+        Flag("--wheel-noise", value("A1,A2,A3,A4"), "sim.wheel_noise",
+             "wheel-speed noise α1..α4: std of each wheel's ground speed per |u_l|, "
+             "|u_r| (slip the encoders do not see; 0,0,0,0 for exact odometry) "
+             f"(default: {noise})"),
+    ])  # fmt: skip
     estimator_options(p, initial_default="the emulated robot's start pose")
     view_options(p, web_default="127.0.0.1:8080")
     service_options(p)
 
 
 def run_arguments(p: argparse.ArgumentParser) -> None:
-    d = p.add_argument_group("devices")
-    d.add_argument(
-        "--opencr",
-        metavar="PORT",
-        dest="devices.opencr",
-        help=f"OpenCR serial port (default: {D.devices.opencr})",
-    )
-    d.add_argument(
-        "--opencr-baud",
-        metavar="BAUD",
-        type=int,
-        dest="devices.opencr_baud",
-        help=f"(default: {D.devices.opencr_baud})",
-    )
-    d.add_argument(
-        "--motors",
-        metavar="PORT",
-        dest="devices.motors",
-        help="XL430/XM430 wheel motors (IDs 1, 2) through a U2D2, instead of an OpenCR",
-    )
-    d.add_argument(
-        "--motors-baud",
-        metavar="BAUD",
-        type=int,
-        dest="devices.motors_baud",
-        help=f"(default: {D.devices.motors_baud})",
-    )
-    d.add_argument(
-        "--lidar",
-        metavar="PORT",
-        dest="devices.lidar",
-        help=f"lidar serial port (default: {D.devices.lidar})",
-    )
-    d.add_argument(
-        "--lidar-model",
-        choices=LIDAR_MODELS,
-        dest="devices.lidar_model",
-        help=f"(default: {D.devices.lidar_model})",
-    )
-    d.add_argument(
-        "--lidar-baud",
-        metavar="BAUD",
-        type=int,
-        dest="devices.lidar_baud",
-        help="(default: the model's: LDS-01 230400, LDS-02 115200)",
-    )
-    d.add_argument(
-        "--model",
-        choices=TB3_MODELS,
-        dest="devices.model",
-        help="override the model the OpenCR reports (control table address 2)",
-    )
-    d.add_argument(
-        "--can",
-        metavar="INTERFACE:CHANNEL",
-        dest="devices.can",
-        help="wheel encoders on CAN: socketcan:vcan0, socketcand:HOST:PORT:CHANNEL, virtual:NAME",
-    )
-    d.add_argument(
-        "--use-imu",
-        action="store_const",
-        const=True,
-        dest="devices.use_imu",
-        help="fuse the OpenCR IMU's yaw rate into odometry",
-    )
+    dev = D.devices
+    add_flags(p, "devices", [
+        Flag("--opencr", PORT, "devices.opencr", f"OpenCR serial port (default: {dev.opencr})"),
+        Flag("--opencr-baud", BAUD, "devices.opencr_baud", f"(default: {dev.opencr_baud})"),
+        Flag("--motors", PORT, "devices.motors",
+             "XL430/XM430 wheel motors (IDs 1, 2) through a U2D2, instead of an OpenCR"),
+        Flag("--motors-baud", BAUD, "devices.motors_baud", f"(default: {dev.motors_baud})"),
+        Flag("--lidar", PORT, "devices.lidar", f"lidar serial port (default: {dev.lidar})"),
+        Flag("--lidar-model", choice(LIDAR_MODELS), "devices.lidar_model",
+             f"(default: {dev.lidar_model})"),
+        Flag("--lidar-baud", BAUD, "devices.lidar_baud",
+             "(default: the model's: LDS-01 230400, LDS-02 115200)"),
+        Flag("--model", choice(TB3_MODELS), "devices.model",
+             "override the model the OpenCR reports (control table address 2)"),
+        Flag("--can", value("INTERFACE:CHANNEL"), "devices.can",
+             "wheel encoders on CAN: socketcan:vcan0, socketcand:HOST:PORT:CHANNEL, virtual:NAME"),
+        Flag("--use-imu", SWITCH, "devices.use_imu",
+             "fuse the OpenCR IMU's yaw rate into odometry"),
+    ])  # fmt: skip
     estimator_options(p, initial_default="global localization until NS/initialpose")
     view_options(p, web_default="off")
     service_options(p)
@@ -413,13 +237,9 @@ def run_arguments(p: argparse.ArgumentParser) -> None:
 
 def replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("replay.log", metavar="LOG", type=Path, help="the recorded log")
-    p.add_argument(
-        "--out",
-        metavar="POSES.csv",
-        type=Path,
-        dest="replay.out",
-        help="write stamp,x,y,yaw per scan",
-    )
+    add_flags(p, None, [
+        Flag("--out", path("POSES.csv"), "replay.out", "write stamp,x,y,yaw per scan"),
+    ])  # fmt: skip
     estimator_options(p, initial_default="global localization")
     view_options(p, web_default="off", replay=True)
     replay_options(p)
@@ -429,6 +249,6 @@ def replay_arguments(p: argparse.ArgumentParser) -> None:
 def record_arguments(p: argparse.ArgumentParser) -> None:
     """What ``record`` honours: where to write, how long, and the Zenoh session to listen on."""
     p.add_argument("out", metavar="OUT", type=Path, help="new rosbag2 directory to write")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
+    add_flags(p, None, [Flag("--duration", SECONDS, None, "stop after S seconds")])
     config_options(p, json=False)
     zenoh_options(p)

@@ -1,6 +1,7 @@
 """The flags of ``tb3-bridge router``, ``tb3-bridge fleet`` and ``sim --robots`` (bridge/cli.py's
-command table names these functions). Like bridge/cli_options.py, this module imports nothing
-but argparse and bridge.config: ``tb3-bridge --help`` builds every parser.
+command table names these functions), as tables of rows (bridge/flags.py). Like
+bridge/cli_options.py, this module imports nothing but argparse and bridge.config:
+``tb3-bridge --help`` builds every parser.
 
 ``--robots``, ``--namespace-pattern``, ``--listen``, ``--echo`` and ``--period`` are the
 commands' own flags (they stay in the parsed namespace); the Zenoh flags are the shared group.
@@ -9,9 +10,9 @@ commands' own flags (they stay in the parsed namespace); the Zenoh flags are the
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from bridge.cli_options import config_options, sim_arguments, zenoh_options
+from bridge.flags import ENDPOINTS, ON_OFF, SECONDS, Flag, add_flags, path, value
 
 __all__ = [
     "DEFAULT_ROUTER_LISTEN",
@@ -61,71 +62,43 @@ def namespaces(pattern: str, count: int) -> list[str]:
 
 def fleet_sim_arguments(p: argparse.ArgumentParser) -> None:
     """``sim``'s flags and the fleet's: N robots in one world, one bridge stack each."""
-    f = p.add_argument_group("fleet (docs/fleet.md)")
-    f.add_argument(
-        "--robots",
-        metavar="N",
-        type=_robot_count,
-        help="emulate N robots in one world, each with its own bridge stack under its own "
-        "namespace (default: one robot under --namespace)",
-    )
-    f.add_argument(
-        "--namespace-pattern",
-        metavar="PATTERN",
-        help=f"the robots' namespaces with --robots, {{i}} = 1..N (default: {DEFAULT_PATTERN})",
-    )
+    add_flags(p, "fleet (docs/fleet.md)", [
+        Flag("--robots", value("N", _robot_count), None,
+             "emulate N robots in one world, each with its own bridge stack under its own "
+             "namespace (default: one robot under --namespace)"),
+        Flag("--namespace-pattern", value("PATTERN"), None,
+             f"the robots' namespaces with --robots, {{i}} = 1..N (default: {DEFAULT_PATTERN})"),
+    ])  # fmt: skip
     sim_arguments(p)
 
 
 def router_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--listen",
-        metavar="ENDPOINT",
-        action="append",
-        help=f"listen on ENDPOINT (repeatable; default: {DEFAULT_ROUTER_LISTEN}, or the "
-        "--zenoh-config file's listen endpoints)",
-    )
-    p.add_argument(
-        "--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)"
-    )
+    add_flags(p, None, [
+        Flag("--listen", ENDPOINTS, None,
+             f"listen on ENDPOINT (repeatable; default: {DEFAULT_ROUTER_LISTEN}, or the "
+             "--zenoh-config file's listen endpoints)"),
+        Flag("--duration", SECONDS, None, "stop after S seconds (default: until Ctrl-C)"),
+    ])  # fmt: skip
     config_options(p, namespace=False)
-    z = p.add_argument_group("Zenoh")
-    z.add_argument(
-        "--zenoh-config",
-        metavar="FILE.json5",
-        type=Path,
-        dest="zenoh.config_file",
-        help="a Zenoh config file (zenohd's format); the router mode and --listen go on top",
-    )
-    z.add_argument(
-        "--zenoh-connect",
-        metavar="ENDPOINT",
-        action="append",
-        dest="zenoh.connect",
-        help="another router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable)",
-    )
-    z.add_argument(
-        "--zenoh-multicast",
-        choices=("on", "off"),
-        dest="zenoh.multicast_scouting",
-        help="answer multicast scouting on the LAN (default: the config file's, else Zenoh's: on)",
-    )
+    add_flags(p, "Zenoh", [
+        Flag("--zenoh-config", path("FILE.json5"), "zenoh.config_file",
+             "a Zenoh config file (zenohd's format); the router mode and --listen go on top"),
+        Flag("--zenoh-connect", ENDPOINTS, "zenoh.connect",
+             "another router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable)"),
+        Flag("--zenoh-multicast", ON_OFF, "zenoh.multicast_scouting",
+             "answer multicast scouting on the LAN (default: the config file's, else Zenoh's: on)"),
+    ])  # fmt: skip
 
 
 def fleet_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--echo",
-        metavar="KEY",
-        help="print every robot's NS/KEY as it arrives (e.g. pose, status, sim/ground_truth) "
-        "instead of the table",
-    )
-    p.add_argument(
-        "--period",
-        metavar="S",
-        type=float,
-        default=1.0,
-        help="redraw the table (or print a --json line) every S seconds (default: 1)",
-    )
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds")
+    add_flags(p, None, [
+        Flag("--echo", value("KEY"), None,
+             "print every robot's NS/KEY as it arrives (e.g. pose, status, sim/ground_truth) "
+             "instead of the table"),
+        Flag("--period", SECONDS, None,
+             "redraw the table (or print a --json line) every S seconds (default: 1)",
+             {"default": 1.0}),
+        Flag("--duration", SECONDS, None, "stop after S seconds"),
+    ])  # fmt: skip
     config_options(p, namespace=False)
     zenoh_options(p)
