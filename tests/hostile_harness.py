@@ -25,6 +25,7 @@ import numpy as np
 import zenoh
 
 from tests.bridge_helpers import free_port
+from tests.procs import Proc
 
 ROOT = Path(__file__).resolve().parents[1]
 BURGER_MAX_V, BURGER_MAX_W = 0.22, 2.84  # drivers/tb3_models.py
@@ -91,12 +92,7 @@ class AttackedSim:
             *extra,
         ]
         env = {**os.environ, "TMPDIR": str(workdir)}
-        self.proc = subprocess.Popen(
-            argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-        )
-        self.stderr: list[str] = []
-        self._reader = threading.Thread(target=self._read_stderr, daemon=True)
-        self._reader.start()
+        self.sim = Proc(argv, env=env, cwd=ROOT, output="stderr")
         self.poses: list[float] = []
         self.truth: list[tuple[float, float, float, float]] = []
         self.status: list[tuple[float, dict[str, Any]]] = []
@@ -108,17 +104,12 @@ class AttackedSim:
             self.session.declare_subscriber("tb3/status", self._on_status),
         ]
 
-    def _read_stderr(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.stderr.append(line)
-
     def _connect(self, timeout: float = 60.0) -> zenoh.Session:
         deadline = time.monotonic() + timeout
         while True:
-            if self.proc.poll() is not None:
-                self._reader.join(5)
-                raise RuntimeError("the sim exited: " + "".join(self.stderr[-20:]))
+            if not self.sim.running():
+                self.sim.stop()
+                raise RuntimeError("the sim exited: " + self.sim.output(20))
             cfg = zenoh.Config()
             cfg.insert_json5("mode", '"peer"')
             cfg.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
@@ -154,15 +145,15 @@ class AttackedSim:
                 recent = [t for t in self.poses if t > time.monotonic() - 2.0]
             if len(recent) >= 8:
                 return
-            if self.proc.poll() is not None:
-                raise RuntimeError("the sim exited: " + "".join(self.stderr[-20:]))
+            if not self.sim.running():
+                raise RuntimeError("the sim exited: " + self.sim.output(20))
             time.sleep(0.1)
-        raise AssertionError("no steady poses from the sim: " + "".join(self.stderr[-20:]))
+        raise AssertionError("no steady poses from the sim: " + self.sim.output(20))
 
     def attack(self, kinds: list[str], seconds: float) -> Window:
         """Run one peer process per entry of ``kinds`` (repeat a kind for two peers)."""
         t0, wall0 = time.monotonic(), time.time()
-        rss0 = rss_mb(self.proc.pid)
+        rss0 = rss_mb(self.sim.pid)
         inbound0 = self._inbound()
         peers = [
             subprocess.Popen(
@@ -175,7 +166,7 @@ class AttackedSim:
             for k in kinds
         ]
         time.sleep(seconds / 2)
-        rss_mid = rss_mb(self.proc.pid)  # after the attack's start-up: buffers have grown
+        rss_mid = rss_mb(self.sim.pid)  # after the attack's start-up: buffers have grown
         results = []
         if not peers:  # a quiet window: as long as an attack
             time.sleep(seconds / 2)
@@ -236,7 +227,7 @@ class AttackedSim:
             latency_p99_ms=lat,
             rss_start_mb=round(rss[0], 1),
             rss_mid_mb=round(rss[1], 1),
-            rss_end_mb=round(rss_mb(self.proc.pid), 1),
+            rss_end_mb=round(rss_mb(self.sim.pid), 1),
             max_speed_m_s=round(speed, 3),
             max_turn_rad_s=round(turn, 3),
             rejected=rejected,
@@ -258,9 +249,4 @@ class AttackedSim:
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
-        self.proc.terminate()
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
+        self.sim.stop(timeout=15)

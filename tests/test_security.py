@@ -16,7 +16,6 @@ import shutil
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,6 +28,7 @@ from bridge.config import ZenohSettings
 from bridge.net.security import endpoint_is_local, exposure, exposure_warning
 from bridge.net.zenoh_io import zenoh_config
 from tests.bridge_helpers import free_port
+from tests.procs import Proc
 
 ROOT = Path(__file__).resolve().parents[1]
 SECURITY = ROOT / "docs" / "security"
@@ -96,33 +96,12 @@ def test_warning_only_when_anyone_could_drive(settings: ZenohSettings, warns: bo
 # -- the bridge with docs/security's configurations ---------------------------------------------
 
 
-class _Sim:
-    """``tb3-bridge sim --drive zenoh`` in its own directory, killed at the end."""
-
-    def __init__(self, workdir: Path, *args: str) -> None:
-        argv = [sys.executable, "-m", "bridge.cli", "sim", "--drive", "zenoh", "--duration", "90"]
-        argv += ["--json", "--zenoh-multicast", "off", "--view", "off", *args]
-        env = {**os.environ, "TMPDIR": str(workdir)}
-        self.proc = subprocess.Popen(
-            argv, cwd=workdir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-        )
-        self.stderr: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.stderr.append(line)
-
-    def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-        self._reader.join(5)
+def _sim(workdir: Path, *args: str) -> Proc:
+    """``tb3-bridge sim --drive zenoh`` in its own directory (its stderr kept)."""
+    argv = [sys.executable, "-m", "bridge.cli", "sim", "--drive", "zenoh", "--duration", "90"]
+    argv += ["--json", "--zenoh-multicast", "off", "--view", "off", *args]
+    env = {**os.environ, "TMPDIR": str(workdir)}
+    return Proc(argv, env=env, cwd=workdir, output="stderr")
 
 
 class _Watcher:
@@ -165,12 +144,12 @@ class _Watcher:
             sub.undeclare()
 
 
-def _wait_listening(sim: _Sim, endpoint: str, timeout: float = 60.0) -> None:
+def _wait_listening(sim: Proc, endpoint: str, timeout: float = 60.0) -> None:
     """Until the sim's Zenoh session accepts TCP connections on the endpoint's port."""
     port = int(endpoint.rsplit(":", 1)[1])
 
     def listening() -> bool:
-        assert sim.proc.poll() is None, "".join(sim.stderr[-20:])
+        assert sim.running(), sim.output(20)
         with socket.socket() as s:
             return s.connect_ex(("127.0.0.1", port)) == 0
 
@@ -199,7 +178,7 @@ def secured_dir(tmp_path: Path) -> Iterator[Path]:
     yield tmp_path
 
 
-def _check_access(sim: _Sim, endpoint: str, operator: Path, viewer: Path | None) -> None:
+def _check_access(sim: Proc, endpoint: str, operator: Path, viewer: Path | None) -> None:
     """The viewer reads poses but cannot turn the robot; the operator can."""
     _wait_listening(sim, endpoint)
     if viewer is not None:
@@ -220,13 +199,13 @@ def _check_access(sim: _Sim, endpoint: str, operator: Path, viewer: Path | None)
         turned = watch.turned_while_commanding(seconds=8.0, enough=0.6)
         assert turned > 0.5, "the operator could not turn the robot"
         watch.close()
-    assert sim.proc.poll() is None, "".join(sim.stderr[-20:])
+    assert sim.running(), sim.output(20)
 
 
 @pytest.mark.timeout(150)
 def test_user_password_and_acl_only_the_operator_drives(secured_dir: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    sim = _Sim(secured_dir, "--zenoh-config", "bridge-usrpwd-acl.json5", "--zenoh-listen", endpoint)
+    sim = _sim(secured_dir, "--zenoh-config", "bridge-usrpwd-acl.json5", "--zenoh-listen", endpoint)
     try:
         _check_access(
             sim,
@@ -243,8 +222,8 @@ def test_user_password_and_acl_only_the_operator_drives(secured_dir: Path) -> No
             with pytest.raises(zenoh.ZError):
                 zenoh.open(cfg).close()
     finally:
-        sim.close()
-    assert not any("without authentication" in line for line in sim.stderr)
+        sim.stop()
+    assert not any("without authentication" in line for line in sim.lines)
 
 
 @pytest.mark.timeout(150)
@@ -258,7 +237,7 @@ def test_mutual_tls_and_acl_only_the_operator_drives(secured_dir: Path) -> None:
     )
     port = free_port()
     endpoint = f"tls/localhost:{port}"
-    sim = _Sim(secured_dir, "--zenoh-config", "bridge-mtls-acl.json5", "--zenoh-listen", endpoint)
+    sim = _sim(secured_dir, "--zenoh-config", "bridge-mtls-acl.json5", "--zenoh-listen", endpoint)
     try:
         viewer = secured_dir / "client-viewer-tls.json5"
         viewer.write_text(
@@ -279,14 +258,14 @@ def test_mutual_tls_and_acl_only_the_operator_drives(secured_dir: Path) -> None:
             with pytest.raises(zenoh.ZError):
                 zenoh.open(cfg).close()
     finally:
-        sim.close()
+        sim.stop()
 
 
 @pytest.mark.timeout(120)
 def test_cmd_vel_off_refuses_every_motion_command(tmp_path: Path) -> None:
     """``--cmd-vel off``: a put on NS/cmd_vel never moves the robot and is counted as refused."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    sim = _Sim(tmp_path, "--cmd-vel", "off", "--zenoh-listen", endpoint)
+    sim = _sim(tmp_path, "--cmd-vel", "off", "--zenoh-listen", endpoint)
     try:
         _wait_listening(sim, endpoint)
         cfg = _config({
@@ -306,7 +285,7 @@ def test_cmd_vel_off_refuses_every_motion_command(tmp_path: Path) -> None:
             watch.close()
             sub.undeclare()
     finally:
-        sim.close()
+        sim.stop()
 
 
 def _disabled(status: dict[str, object]) -> int:

@@ -22,7 +22,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ import numpy as np
 import pytest
 import zenoh
 from bridge_helpers import free_port
+from procs import Proc, procs
 from rosbags.typesys import Stores, get_typestore
 from waiting import wait_for_sync
 
@@ -43,58 +43,6 @@ pytestmark = [pytest.mark.slow]
 TS = get_typestore(Stores.ROS2_HUMBLE)
 BIN = Path(sys.executable).parent
 MAP = str(builtin_map_path("turtlebot3_world"))
-
-
-class Proc:
-    """A child process whose output lines are collected by a thread."""
-
-    def __init__(self, argv: list[str], env: dict[str, str] | None = None) -> None:
-        self.argv = argv
-        self.p = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1, env=env
-        )
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def wait_line(self, needle: str, timeout: float = 30.0) -> None:
-        wait_for_sync(
-            lambda: any(needle in ln for ln in self.lines) or self.p.poll() is not None,
-            timeout,
-            needle,
-        )
-        assert any(needle in ln for ln in self.lines), f"{self.argv[:3]} exited: {self.output()}"
-
-    def output(self) -> str:
-        return "\n".join(self.lines[-40:])
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            code = self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            code = self.p.wait(5)
-        self._t.join(5)
-        if self.p.stdout:
-            self.p.stdout.close()
-        return code
-
-
-@contextmanager
-def procs() -> Iterator[list[Proc]]:
-    started: list[Proc] = []
-    try:
-        yield started
-    finally:
-        for p in started:
-            p.stop(signal.SIGKILL if p.p.poll() is None else signal.SIGINT, timeout=5)
 
 
 class Client:

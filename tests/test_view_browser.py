@@ -19,7 +19,8 @@ import pytest
 
 from estimator.maps import builtin_map_path, load_map
 from tests.bridge_helpers import free_port
-from tests.view_browser import browser_page, running, wait_js
+from tests.procs import Proc
+from tests.view_browser import browser_page, wait_js
 
 FREE_RGB = (250, 250, 247)  # bridge/view/mapimage.py's free-cell colour
 
@@ -65,8 +66,8 @@ def _free_target(start: dict[str, float]) -> tuple[float, float]:
 def test_page_shows_and_drives_the_sim(tmp_path: Path) -> None:
     port = free_port()
     argv, env = _sim(tmp_path, port, "--view-teleop")
-    with running(argv, env) as sim, browser_page(tmp_path / "profile") as page:
-        sim.wait_for(f"http://127.0.0.1:{port}/", 60)
+    with Proc(argv, env=env) as sim, browser_page(tmp_path / "profile") as page:
+        sim.wait_line(f"http://127.0.0.1:{port}/", 60)
         page.goto(f"http://127.0.0.1:{port}/")
         # the map drew, with the estimate and the truth on it
         wait_js(
@@ -158,8 +159,8 @@ def test_page_shows_and_drives_the_sim(tmp_path: Path) -> None:
 def test_without_teleop_the_page_says_so_and_the_bridge_refuses_cmd_vel(tmp_path: Path) -> None:
     port = free_port()
     argv, env = _sim(tmp_path, port)
-    with running(argv, env) as sim, browser_page(tmp_path / "profile") as page:
-        line = sim.wait_for(f"http://127.0.0.1:{port}/", 60)
+    with Proc(argv, env=env) as sim, browser_page(tmp_path / "profile") as page:
+        line = sim.wait_line(f"http://127.0.0.1:{port}/", 60)
         assert "teleop off" in line
         page.goto(f"http://127.0.0.1:{port}/")
         wait_js(page, "tb3view.markers.tb3", 60, "the robot")

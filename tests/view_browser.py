@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -86,56 +84,3 @@ def wait_js(page: Any, expression: str, timeout: float, what: str) -> Any:
         " sent: tb3view.sent.slice(-3), refused: tb3view.refused.slice(-3)})"
     )
     raise AssertionError(f"page never showed {what} ({expression}) in {timeout} s; page: {known}")
-
-
-class ProcessOutput:
-    """The lines a subprocess prints, read on a daemon thread (so waiting never blocks)."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.proc = proc
-        self.lines: list[str] = []
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line)
-
-    def wait_for(self, needle: str, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if needle in line:
-                    return line
-            if self.proc.poll() is not None and not self._thread.is_alive():
-                break
-            time.sleep(0.05)
-        raise AssertionError(f"{needle!r} not printed; output: {''.join(self.lines)[-2000:]}")
-
-    def text(self) -> str:
-        return "".join(self.lines)
-
-
-@contextmanager
-def running(argv: list[str], env: dict[str, str]) -> Iterator[ProcessOutput]:
-    """A subprocess with its output collected; stopped (SIGTERM, then SIGKILL) and reaped after."""
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    )
-    out = ProcessOutput(proc)
-    try:
-        yield out
-    except BaseException:
-        print(f"--- output of {' '.join(argv[:4])} ...:\n{out.text()[-3000:]}")  # shown on failure
-        raise
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        out._thread.join(5)
-        assert proc.stdout is not None
-        proc.stdout.close()
