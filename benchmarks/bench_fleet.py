@@ -24,24 +24,24 @@ first N at which some robot fell below 4.5 Hz. The N = 1 row is the baseline of 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import re
 import signal
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 from _machine import command_line, machine_line
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # tests/procs.py
+from procs import Proc, procs  # noqa: E402
 
 BIN = Path(sys.executable).parent
 FULL_RATE_HZ = 4.5
@@ -63,44 +63,6 @@ def cpu_seconds(pid: int) -> float:
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-class Child:
-    """A process whose output lines are kept (a thread reads them)."""
-
-    def __init__(self, argv: list[str]) -> None:
-        self.p = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-        )
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def wait_line(self, pattern: str, timeout: float) -> re.Match[str]:
-        deadline = time.monotonic() + timeout
-        rx = re.compile(pattern)
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if m := rx.search(line):
-                    return m
-            if self.p.poll() is not None:
-                break
-            time.sleep(0.05)
-        raise RuntimeError(f"no {pattern!r} from {self.p.args!r}: {self.lines[-10:]}")
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-        try:
-            self.p.wait(30)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            self.p.wait(5)
 
 
 class PoseCounter:
@@ -146,20 +108,10 @@ class Row:
     p99_ms: float
 
 
-@contextlib.contextmanager
-def children() -> Iterator[list[Child]]:
-    started: list[Child] = []
-    try:
-        yield started
-    finally:
-        for c in reversed(started):
-            c.stop()
-
-
 def _start_processes(
-    n: int, endpoint: str, links: Path, kids: list[Child], particles: str | None
-) -> tuple[list[Child], Child]:
-    emu = Child(
+    n: int, endpoint: str, links: Path, kids: list[Proc], particles: str | None
+) -> tuple[list[Proc], Proc]:
+    emu = Proc(
         [
             sys.executable,
             "-m",
@@ -177,7 +129,7 @@ def _start_processes(
         ]  # fmt: skip
     )
     kids.append(emu)
-    emu.wait_line(r"ready \(Ctrl-C", START_TIMEOUT_S)
+    emu.wait_line("ready (Ctrl-C", START_TIMEOUT_S)
     poses = {
         m.group(1): m.group(2)
         for line in emu.lines
@@ -193,7 +145,7 @@ def _start_processes(
         ]  # fmt: skip
         if particles:
             argv += ["--particles", particles]
-        bridges.append(Child(argv))
+        bridges.append(Proc(argv))
     kids.extend(bridges)
     return bridges, emu
 
@@ -206,15 +158,18 @@ def _map() -> str:
 
 def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with children() as kids, tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
-        router = Child(
+    with (
+        procs(signal.SIGINT, timeout=30) as kids,
+        tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp,
+    ):
+        router = Proc(
             [str(BIN / "tb3-bridge"), "router", "--listen", endpoint, "--zenoh-multicast", "off"]
         )
         kids.append(router)
         router.wait_line("listening on", START_TIMEOUT_S)
         if mode == "processes":
             bridges, emu = _start_processes(n, endpoint, Path(tmp), kids, particles)
-            emulators: list[Child] = [emu]
+            emulators: list[Proc] = [emu]
         else:
             argv = [
                 str(BIN / "tb3-bridge"), "sim", "--robots", str(n), "--view", "off", "--json",
@@ -222,7 +177,7 @@ def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
             ]  # fmt: skip
             if particles:
                 argv += ["--particles", particles]
-            bridges, emulators = [Child(argv)], []
+            bridges, emulators = [Proc(argv)], []
             kids.extend(bridges)
         counter = PoseCounter(endpoint)
         try:
@@ -235,12 +190,12 @@ def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
                         raise RuntimeError(f"{mode} N={n}: {b.p.args!r} exited: {b.lines[-5:]}")
                 time.sleep(0.2)
             time.sleep(2.0)  # past the start-up of the last ones
-            procs = [router, *bridges, *emulators]
-            cpu0 = {c.p.pid: cpu_seconds(c.p.pid) for c in procs}
+            watched = [router, *bridges, *emulators]
+            cpu0 = {c.p.pid: cpu_seconds(c.p.pid) for c in watched}
             t0 = time.monotonic()
             time.sleep(window)
             elapsed = time.monotonic() - t0
-            cpu = {c.p.pid: 100 * (cpu_seconds(c.p.pid) - cpu0[c.p.pid]) / elapsed for c in procs}
+            cpu = {c.p.pid: 100 * (cpu_seconds(c.p.pid) - cpu0[c.p.pid]) / elapsed for c in watched}
             lat = counter.since(t0)
         finally:
             counter.close()
@@ -263,14 +218,14 @@ def key_bytes(window: float) -> None:
     """Bytes per second per key of one robot (``tb3-bridge sim``, patrol, defaults) as this
     client of the router receives them: payload bytes, Zenoh's framing aside."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with children() as kids:
-        router = Child(
+    with procs(signal.SIGINT, timeout=30) as kids:
+        router = Proc(
             [str(BIN / "tb3-bridge"), "router", "--listen", endpoint, "--zenoh-multicast", "off"]
         )
         kids.append(router)
         router.wait_line("listening on", START_TIMEOUT_S)
         kids.append(
-            Child(
+            Proc(
                 [
                     str(BIN / "tb3-bridge"),
                     "sim",
@@ -351,7 +306,7 @@ def main() -> None:
         for n in (int(v) for v in args.robots.split(",")):
             try:
                 r = measure(mode, n, args.window, args.particles)
-            except RuntimeError as exc:
+            except (RuntimeError, AssertionError) as exc:  # AssertionError: tests/procs.py
                 print(f"| {mode} | {n} | failed: {exc} |", flush=True)
                 break
             emu = "in the sim process" if r.emulator_cpu is None else f"{r.emulator_cpu:.1f} %"
