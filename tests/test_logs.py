@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.logs.readers import LogError, read_log
+from bridge.logs.readers import LogError, RobotLog, read_log, read_log_bytes
 
 ACES = Path(__file__).resolve().parents[1] / "data" / "logs" / "aces"
 
@@ -104,4 +104,70 @@ def test_a_bag_whose_data_is_corrupt_behind_a_good_index_is_a_log_error(tmp_path
     data[at + 1 : at + 9] = (1 << 40).to_bytes(8, "little")  # the summary still points here
     mcap.write_bytes(bytes(data))
     with pytest.raises(LogError, match="corrupt bag"):
+        read_log(bag)
+
+
+def _same_log(a: RobotLog, b: RobotLog) -> None:
+    assert [s.stamp for s in a.scans] == [s.stamp for s in b.scans]
+    pairs = zip(a.scans, b.scans, strict=True)
+    assert all(np.array_equal(x.ranges, y.ranges, equal_nan=True) for x, y in pairs)
+    assert np.array_equal(a.odom_stamps, b.odom_stamps)
+    assert np.array_equal(a.odom_poses, b.odom_poses) and a.topics == b.topics
+    assert a.laser_pose == b.laser_pose
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_log_read_in_memory_is_the_log_read_from_disk(tmp_path: Path, storage: str) -> None:
+    from bridge.logs.record import Recorder
+    from drivers.samples import OdometrySample
+    from drivers.scan import Scan
+
+    bag = tmp_path / "bag"
+    with Recorder(bag, storage=storage) as rec:
+        for k in range(3):
+            rec.write_odometry(OdometrySample(100.0 + k, 0.1 * k, 0.0, 0.0, 0.1, 0.0))
+            ranges = np.full(36, 1.5 + k, dtype=np.float32)
+            rec.write_scan(
+                Scan.from_revolution(
+                    stamp=100.0 + k, rpm=300.0, ranges=ranges, intensities=ranges,
+                    angle_min=0.0, angle_increment=0.1, range_min=0.1, range_max=3.5,
+                )
+            )  # fmt: skip
+    files = {p.name: p.read_bytes() for p in bag.iterdir()}
+    _same_log(read_log_bytes("bag", files), read_log(bag))  # the rosbag2 directory
+    (store,) = (name for name in files if name != "metadata.yaml")
+    _same_log(read_log_bytes(store, files[store]), read_log(bag / store))  # the storage file alone
+    with pytest.raises(LogError, match="cannot read as a ROS bag"):
+        read_log_bytes("bag", {**files, store: files[store][:100]})
+    with pytest.raises(LogError):
+        read_log_bytes("bag", {"metadata.yaml": b"\xff\xfe not yaml"})
+
+
+def test_the_aces_logs_read_in_memory_are_the_logs_read_from_disk() -> None:
+    bag = ACES / "aces.orig.bag"
+    _same_log(read_log_bytes("aces.orig.bag", bag.read_bytes()), read_log(bag))
+    carmen = ACES / "aces-corrected.log.gz"
+    _same_log(read_log_bytes(carmen.name, carmen.read_bytes()), read_log(carmen))
+    with pytest.raises(LogError, match="cannot read CARMEN log"):
+        read_log_bytes("x.log.gz", carmen.read_bytes()[:5000])
+
+
+def test_a_bag_that_defines_a_standard_type_with_other_fields_is_a_log_error(
+    tmp_path: Path,
+) -> None:
+    # found by benchmarks/fuzz_all.py (bag-mcap): a bag's own definition of LaserScan without
+    # its fields made the reader's conversion raise AttributeError instead of LogError
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.EMPTY)
+    for name in ("sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry"):
+        ts.register(get_types_from_msg("float32 angle_min\n", name))
+    bag = tmp_path / "bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for k, name in enumerate(("sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry")):
+            conn = writer.add_connection(f"/{name.rsplit('/', 1)[-1].lower()}", name, typestore=ts)
+            msg = ts.types[name](angle_min=0.5)
+            writer.write(conn, 1_000 + k, bytes(ts.serialize_cdr(msg, name)))
+    with pytest.raises(LogError, match="is not the sensor_msgs/msg/LaserScan the bridge reads"):
         read_log(bag)

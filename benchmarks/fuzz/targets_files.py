@@ -1,6 +1,7 @@
 """Parsers of files: map YAML + image (estimator/maps), the TOML config (bridge/config.py), the
-CARMEN reader and the rosbag readers (bridge/logs/readers.py). Each input is written to a
-scratch file (in /dev/shm when there is one) and read through the public entry point.
+CARMEN reader and the rosbag readers (bridge/logs/readers.py). Each input but a bag's is written
+to a scratch file (in /dev/shm when there is one) and read through the public entry point; the
+bags are read in memory (benchmarks/fuzz/bags.py).
 
 Documented errors: MapError, ConfigError, LogError. Checks on success: a map's cells are
 -1..100 in the image's shape; a config is a BridgeConfig; a log has scans in time order and
@@ -14,14 +15,13 @@ import random
 import struct
 import zlib
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
-
-import numpy as np
 
 from bridge.config import BridgeConfig, ConfigError, load_config
 from bridge.logs.readers import LogError, read_log
 from estimator.maps import MapError, load_map
-from fuzz.bags import SPLIT, make_bag
+from fuzz.bags import build_bag, check_log
 from fuzz.mutate import Field, Sample
 from fuzz.runner import Target, Violation
 
@@ -247,54 +247,26 @@ def _carmen_samples() -> list[Sample]:
 
 
 class LogHarness:
-    """``read_log`` on one fuzzed file (or a rosbag2 directory: metadata + storage file)."""
+    """``read_log`` on one fuzzed CARMEN log file (plain, or gzipped when it starts so)."""
 
-    def __init__(self, workdir: Path, name: str, storage: str | None = None) -> None:
+    def __init__(self, workdir: Path, name: str) -> None:
         self.dir = workdir / name
         self.dir.mkdir(exist_ok=True)
         self.name = name
-        self.storage = storage  # rosbag2 storage file name, None for a single-file log
 
     def run(self, data: bytes) -> None:
-        if self.storage is None:
-            gz = self.name == "log.log" and data[:2] == b"\x1f\x8b"
-            path = self.dir / ("log.log.gz" if gz else self.name)
-            for old in self.dir.iterdir():
-                old.unlink()
-            path.write_bytes(data)
-        else:
-            path = self.dir
-            meta, sep, store = data.partition(SPLIT)
-            (self.dir / "metadata.yaml").write_bytes(meta if sep else _BAG_META[self.name])
-            (self.dir / self.storage).write_bytes(store if sep else data)
-        log = read_log(path)
-        stamps = np.array([s.stamp for s in log.scans])
-        if not len(stamps) or np.any(np.diff(stamps) < 0):
-            raise Violation(f"{len(stamps)} scans, not in time order")
-        if log.odom_poses.ndim != 2 or log.odom_poses.shape[1] != 3:
-            raise Violation(f"odometry of shape {log.odom_poses.shape}")
+        path = self.dir / (f"{self.name}.gz" if data[:2] == b"\x1f\x8b" else self.name)
+        for old in self.dir.iterdir():
+            old.unlink()
+        path.write_bytes(data)
+        check_log(read_log(path))
 
     def counted(self) -> dict[str, int]:
         return {}
 
 
-_BAG_META: dict[str, bytes] = {}
-
-
 def _build_carmen(workdir: Path) -> tuple[LogHarness, list[Sample]]:
     return LogHarness(workdir, "log.log"), _carmen_samples()
-
-
-def _build_bag(kind: str) -> Callable[[Path], tuple[LogHarness, list[Sample]]]:
-    def build(workdir: Path) -> tuple[LogHarness, list[Sample]]:
-        files, samples = make_bag(kind, workdir)
-        if kind == "bag-ros1":
-            return LogHarness(workdir, "log.bag"), samples
-        _BAG_META[kind] = files["metadata.yaml"]
-        storage = next(name for name in files if name != "metadata.yaml")
-        return LogHarness(workdir, kind, storage), samples
-
-    return build
 
 
 TARGETS = (
@@ -302,7 +274,9 @@ TARGETS = (
     Target("map-image", "structured", (MapError,), _build_map(True)),
     Target("config-toml", "structured", (ConfigError,), _build_config, max_size=8192),
     Target("carmen", "structured", (LogError,), _build_carmen, max_size=16_384),
-    Target("bag-ros1", "structured", (LogError,), _build_bag("bag-ros1"), max_size=65_536),
-    Target("bag-mcap", "structured", (LogError,), _build_bag("bag-mcap"), max_size=65_536),
-    Target("bag-sqlite3", "structured", (LogError,), _build_bag("bag-sqlite3"), max_size=65_536),
+    Target("bag-ros1", "structured", (LogError,), partial(build_bag, "bag-ros1"), max_size=65_536),
+    Target("bag-mcap", "structured", (LogError,), partial(build_bag, "bag-mcap"), max_size=65_536),
+    Target(
+        "bag-sqlite3", "structured", (LogError,), partial(build_bag, "bag-sqlite3"), max_size=65_536
+    ),
 )

@@ -10,14 +10,19 @@ named. CARMEN logs (``.log``, ``.clf``, optionally gzipped) carry FLASER and ODO
 from __future__ import annotations
 
 import gzip
+import io
 import math
+import threading
 import zlib
-from collections.abc import Iterable, Iterator
+from collections import OrderedDict
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
+
+from bridge.logs.memory import MemoryPath
 
 __all__ = [
     "ODOM_UPDATE_TOPIC",
@@ -27,6 +32,7 @@ __all__ = [
     "LogScan",
     "RobotLog",
     "read_log",
+    "read_log_bytes",
 ]
 
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
@@ -116,10 +122,30 @@ def read_log(
     p = Path(path)
     if not p.exists():
         raise LogError(f"{p}: no such log")
-    name = p.name.lower()
-    if name.endswith((".log", ".clf", ".log.gz", ".clf.gz")):
+    if _is_carmen(p.name):
         return _read_carmen(p)
     return _read_bag(p, scan_topic, odom_topic)
+
+
+def read_log_bytes(
+    name: str,
+    data: bytes | Mapping[str, bytes],
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+) -> RobotLog:
+    """:func:`read_log` of a log held in memory, with no temporary file: one file's ``data``
+    named ``name`` (its suffix picks the reader, as a path's does: ``.bag``, ``.mcap``,
+    ``.db3``, CARMEN ``.log[.gz]``), or a rosbag2 directory ``name`` given as ``{file name:
+    bytes}`` (``metadata.yaml`` and the storage files it lists). Same results, same LogErrors."""
+    if isinstance(data, Mapping):
+        return _read_bag(MemoryPath(data, root=name), scan_topic, odom_topic)
+    if _is_carmen(name):
+        return _read_carmen_bytes(name, data)
+    return _read_bag(MemoryPath({name: data}, root="memory") / name, scan_topic, odom_topic)
+
+
+def _is_carmen(name: str) -> bool:
+    return name.lower().endswith((".log", ".clf", ".log.gz", ".clf.gz"))
 
 
 # -- bags ------------------------------------------------------------------------------------
@@ -144,7 +170,7 @@ def _pick(connections: Iterable[object], msgtype: str, topic: str | None, what: 
     return found[0]
 
 
-def _open_reader(p: Path):  # type: ignore[no-untyped-def]
+def _open_reader(p: Path | MemoryPath):  # type: ignore[no-untyped-def]
     from rosbags.highlevel import AnyReader
 
     try:
@@ -152,10 +178,34 @@ def _open_reader(p: Path):  # type: ignore[no-untyped-def]
         reader.open()
     except Exception as exc:  # rosbags raises several unrelated types for a bad file
         raise LogError(f"{p}: cannot read as a ROS bag: {exc}") from exc
+    reader.typestore = _typestore_like(reader.typestore)
     return reader
 
 
-def _messages(reader: Any, p: Path, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
+# rosbags builds a typestore for every bag it opens and generates (compiles) a deserializer for
+# each message type the first time it meets it: some 100 ms per bag. A typestore is a function
+# of its type definitions alone, so a bag whose definitions are those of a bag read before
+# reuses that typestore and its compiled deserializers (what the fuzzer's thousands of reads of
+# variations of one bag need; a definition never seen gets its own, compiled afresh).
+_TYPESTORES: OrderedDict[str, Any] = OrderedDict()
+_TYPESTORES_KEPT = 8
+_TYPESTORES_LOCK = threading.Lock()
+
+
+def _typestore_like(typestore: Any) -> Any:
+    key = repr(sorted(typestore.fielddefs.items()))
+    with _TYPESTORES_LOCK:
+        kept = _TYPESTORES.get(key)
+        if kept is not None:
+            _TYPESTORES.move_to_end(key)
+            return kept
+        _TYPESTORES[key] = typestore
+        while len(_TYPESTORES) > _TYPESTORES_KEPT:
+            _TYPESTORES.popitem(last=False)
+        return typestore
+
+
+def _messages(reader: Any, p: object, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
     """``reader.messages``, with a corrupt file's errors (rosbags and sqlite raise several
     unrelated types while iterating, found by benchmarks/fuzz_all.py) as LogError."""
     it = reader.messages(connections=connections)
@@ -203,12 +253,41 @@ def _odometry(msg: Any, log_time_ns: int) -> tuple[float, float, float, float, f
     )
 
 
-def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotLog:
+@dataclass
+class _Found:
+    """What a bag's messages gave, by kind."""
+
+    scans: list[LogScan] = field(default_factory=list)
+    odom: dict[str, list[tuple[float, float, float, float, float]]] = field(default_factory=dict)
+    static: list[tuple[str, float, float, float]] = field(default_factory=list)  # frame, x, y, yaw
+    deskew: list[tuple[float, ...]] = field(default_factory=list)
+
+    def take(
+        self,
+        msg: Any,
+        conn: Any,
+        t_ns: int,
+        scan_t: str,
+        odom_topics: dict[str, str],
+        deskew_t: set[str],
+    ) -> None:
+        if conn.topic == scan_t:
+            self.scans.append(_laser_scan(msg))
+        elif conn.topic in odom_topics:
+            self.odom.setdefault(odom_topics[conn.topic], []).append(_odometry(msg, t_ns))
+        elif conn.topic in deskew_t and len(msg.data) == 4:
+            self.deskew.append(tuple(float(v) for v in msg.data))
+        elif conn.msgtype == TF_TYPE:
+            self.static += [
+                (tf.child_frame_id, tf.transform.translation.x, tf.transform.translation.y,
+                 _yaw(tf.transform.rotation))
+                for tf in msg.transforms
+            ]  # fmt: skip
+
+
+def _read_bag(p: Path | MemoryPath, scan_topic: str | None, odom_topic: str | None) -> RobotLog:
     reader = _open_reader(p)
-    odom: dict[str, list[tuple[float, float, float, float, float]]] = {}
-    scans: list[LogScan] = []
-    static: list[tuple[str, float, float, float]] = []  # child frame, x, y, yaw
-    deskew: list[tuple[float, ...]] = []
+    found = _Found()
     try:
         scan_t = _pick(reader.connections, SCAN_TYPE, scan_topic, "scan")
         odom_t = _pick(reader.connections, ODOM_TYPE, odom_topic, "odom")
@@ -232,20 +311,16 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
                 msg = reader.deserialize(raw, conn.msgtype)
             except Exception as exc:
                 raise LogError(f"{p}: corrupt message on {conn.topic}: {exc}") from exc
-            if conn.topic == scan_t:
-                scans.append(_laser_scan(msg))
-            elif conn.topic in odom_topics:
-                odom.setdefault(odom_topics[conn.topic], []).append(_odometry(msg, t_ns))
-            elif conn.topic in deskew_t and len(msg.data) == 4:
-                deskew.append(tuple(float(v) for v in msg.data))
-            elif conn.msgtype == TF_TYPE:
-                static += [
-                    (tf.child_frame_id, tf.transform.translation.x, tf.transform.translation.y,
-                     _yaw(tf.transform.rotation))
-                    for tf in msg.transforms
-                ]  # fmt: skip
+            try:  # a bag may define a type under the standard name with other fields
+                found.take(msg, conn, t_ns, scan_t, odom_topics, deskew_t)
+            except (AttributeError, TypeError, ValueError) as exc:
+                raise LogError(
+                    f"{p}: a message on {conn.topic} is not the {conn.msgtype} the bridge reads "
+                    f"(the bag defines the type otherwise): {exc}"
+                ) from exc
     finally:
         reader.close()
+    scans, odom, static, deskew = found.scans, found.odom, found.static, found.deskew
     if not scans:
         raise LogError(f"{p}: topic {scan_t} has no messages")
     if not odom.get("odom"):
@@ -278,40 +353,54 @@ def _read_bag(p: Path, scan_topic: str | None, odom_topic: str | None) -> RobotL
 # -- CARMEN ----------------------------------------------------------------------------------
 def _read_carmen(p: Path) -> RobotLog:
     opener = gzip.open if p.name.lower().endswith(".gz") else open
+    try:
+        with opener(p, "rt", encoding="ascii", errors="replace") as fh:  # type: ignore[operator]
+            return _carmen_lines(fh, str(p))
+    except (OSError, EOFError, zlib.error) as exc:  # a truncated or corrupt .gz too
+        raise LogError(f"{p}: cannot read CARMEN log: {exc}") from exc
+
+
+def _read_carmen_bytes(name: str, data: bytes) -> RobotLog:
+    raw: IO[bytes] | gzip.GzipFile = io.BytesIO(data)
+    if name.lower().endswith(".gz"):
+        raw = gzip.GzipFile(fileobj=raw, mode="rb")
+    try:
+        with io.TextIOWrapper(raw, encoding="ascii", errors="replace") as fh:
+            return _carmen_lines(fh, name)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise LogError(f"{name}: cannot read CARMEN log: {exc}") from exc
+
+
+def _carmen_lines(fh: Iterable[str], source: str) -> RobotLog:
+    """The FLASER and ODOM lines of an open CARMEN log; malformed lines are skipped and counted."""
     scans: list[LogScan] = []
     scan_poses: list[tuple[float, float, float]] = []
     odom: list[tuple[float, float, float, float]] = []
     bad = 0
-    try:
-        with opener(p, "rt", encoding="ascii", errors="replace") as fh:  # type: ignore[operator]
-            for line in fh:
-                f = line.split()
-                if not f or f[0].startswith("#"):
-                    continue
-                try:
-                    if f[0] == "FLASER":
-                        n = int(f[1])
-                        ranges = np.asarray([float(v) for v in f[2 : 2 + n]], dtype=np.float32)
-                        x, y, th = (float(v) for v in f[2 + n : 5 + n])
-                        stamp = float(f[8 + n])
-                        if n < 1 or not math.isfinite(stamp):
-                            raise ValueError(f"FLASER with {n} beams at time {stamp}")
-                        # FLASER has no field of view: 180° over n beams, from −90°
-                        # (docs/estimator-models.md §5.1)
-                        inc = math.pi / n
-                        scans.append(
-                            LogScan(stamp, ranges, -math.pi / 2, inc, 0.0, float(np.max(ranges)))
-                        )
-                        scan_poses.append((x, y, th))
-                    elif f[0] == "ODOM":
-                        odom.append((float(f[7]), float(f[1]), float(f[2]), float(f[3])))
-                except (ValueError, IndexError):
-                    bad += 1
-    except (OSError, EOFError, zlib.error) as exc:  # a truncated or corrupt .gz too
-        raise LogError(f"{p}: cannot read CARMEN log: {exc}") from exc
+    for line in fh:
+        f = line.split()
+        if not f or f[0].startswith("#"):
+            continue
+        try:
+            if f[0] == "FLASER":
+                n = int(f[1])
+                ranges = np.asarray([float(v) for v in f[2 : 2 + n]], dtype=np.float32)
+                x, y, th = (float(v) for v in f[2 + n : 5 + n])
+                stamp = float(f[8 + n])
+                if n < 1 or not math.isfinite(stamp):
+                    raise ValueError(f"FLASER with {n} beams at time {stamp}")
+                # FLASER has no field of view: 180° over n beams, from −90°
+                # (docs/estimator-models.md §5.1)
+                inc = math.pi / n
+                scans.append(LogScan(stamp, ranges, -math.pi / 2, inc, 0.0, float(np.max(ranges))))
+                scan_poses.append((x, y, th))
+            elif f[0] == "ODOM":
+                odom.append((float(f[7]), float(f[1]), float(f[2]), float(f[3])))
+        except (ValueError, IndexError):
+            bad += 1
     if not scans:
         raise LogError(
-            f"{p}: no FLASER lines (CARMEN log expected)"
+            f"{source}: no FLASER lines (CARMEN log expected)"
             + (f"; {bad} malformed lines" if bad else "")
         )
     order = sorted(range(len(scans)), key=lambda i: scans[i].stamp)  # in time order, as bags
@@ -323,6 +412,6 @@ def _read_carmen(p: Path) -> RobotLog:
         o[:, 1:4],
         laser_pose=(0.0, 0.0, 0.0),
         scan_poses=np.asarray(scan_poses, dtype=np.float64),
-        source=str(p),
+        source=source,
         topics={"scan": "FLASER", "odom": "ODOM"},
     )
