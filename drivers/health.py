@@ -3,8 +3,9 @@
 One policy each, shared by the wheel sources (drivers/wheels/), the lidars
 (drivers/serial_lidar.py) and the bridge service:
 
-- :class:`Backoff` — the wait between reconnection attempts: 0.2 s, doubling, at most 2 s,
-  back to 0.2 s once a session was established.
+- :class:`Backoff` — the wait between reconnection attempts: 0.1 s, doubling, at most 0.5 s
+  while the outage is young; one attempt every 2 s once it has lasted 30 s; back to 0.1 s
+  once a session was established (the policy, and why, below).
 - :class:`RateEstimator` — samples per second over the last ``window_s`` (2 s), which decays
   while no sample arrives and is 0 once the device is *stalled*: silent for more than
   ``stall_after_s`` — silent as the driver saw it while it ran (:class:`SilenceClock`): time
@@ -25,6 +26,17 @@ The silence thresholds (see docs/wheel_sources.md, "Thresholds, and why"):
   (a device that rebooted or a server that went away). Four deadmen: a reconnection costs a
   session set-up, so only a real fault should cause one. It is counted with the same
   :class:`SilenceClock`.
+
+The reconnection policy (``BACKOFF_*``): most outages are short — a cable pulled and pushed
+back, a board rebooting (the OpenCR is back in about 2 s), a USB hub resetting — and the robot
+is blind or lame for as long as the bridge has not noticed the device's return, so the wait
+between attempts never exceeds ``BACKOFF_MAX_S = 0.5`` s during the first
+``BACKOFF_PATIENT_S = 30`` s of an outage: a device that returns is found within 0.5 s (plus
+its session set-up). An attempt on a missing port is one failed ``open()`` (microseconds); on a
+port that is there but mute it is one open and one request timing out (tens of milliseconds of
+waiting, almost no CPU), so two attempts a second are no spin. After 30 s the device is taken
+for really gone (unplugged for good, powered off) and tried every ``BACKOFF_IDLE_S = 2`` s: a
+bridge can wait for it for days at one failed open every 2 s, and still finds it within 2 s.
 """
 
 from __future__ import annotations
@@ -35,8 +47,10 @@ from collections import deque
 from collections.abc import Callable, Iterable
 
 __all__ = [
+    "BACKOFF_IDLE_S",
     "BACKOFF_INITIAL_S",
     "BACKOFF_MAX_S",
+    "BACKOFF_PATIENT_S",
     "MAX_LOOK_GAP_S",
     "RECONNECT_AFTER_S",
     "STALL_AFTER_S",
@@ -46,8 +60,10 @@ __all__ = [
     "percentiles",
 ]
 
-BACKOFF_INITIAL_S = 0.2
-BACKOFF_MAX_S = 2.0
+BACKOFF_INITIAL_S = 0.1
+BACKOFF_MAX_S = 0.5  # a device that returns is found within this (module doc: the policy)
+BACKOFF_PATIENT_S = 30.0  # an outage this long: the device is taken for gone ...
+BACKOFF_IDLE_S = 2.0  # ... and tried this often
 STALL_AFTER_S = 0.5  # = the cmd_vel deadman (drivers/velocity.py DEADMAN_TIMEOUT_S)
 RECONNECT_AFTER_S = 2.0  # silent this long: close the session and open it again
 RATE_WINDOW_S = 2.0
@@ -55,26 +71,48 @@ MAX_LOOK_GAP_S = 0.15  # a gap between two looks of a driver counts at most this
 
 
 class Backoff:
-    """Exponential wait between attempts: ``initial_s``, doubling up to ``max_s``.
+    """The wait between reconnection attempts (the policy: module doc).
 
-    ``next()`` gives the wait before the next attempt (and doubles the one after);
-    ``reset()`` after a success starts again from ``initial_s``.
+    ``next()`` gives the wait before the next attempt: ``initial_s``, doubling up to
+    ``max_s``, for the first ``patient_s`` of the outage (from the first ``next()`` after a
+    ``reset()``), then ``idle_s``. ``reset()`` after a success: the next outage starts afresh.
     """
 
-    def __init__(self, initial_s: float = BACKOFF_INITIAL_S, max_s: float = BACKOFF_MAX_S) -> None:
+    def __init__(
+        self,
+        initial_s: float = BACKOFF_INITIAL_S,
+        max_s: float = BACKOFF_MAX_S,
+        *,
+        patient_s: float = BACKOFF_PATIENT_S,
+        idle_s: float | None = BACKOFF_IDLE_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if not (0 < initial_s <= max_s and math.isfinite(max_s)):
             raise ValueError(f"backoff needs 0 < initial <= max, got {initial_s}, {max_s}")
+        if not patient_s >= 0:
+            raise ValueError(f"backoff needs patient_s >= 0, got {patient_s}")
         self.initial_s = float(initial_s)
         self.max_s = float(max_s)
+        self.patient_s = float(patient_s)
+        # never shorter than max_s: a long outage is not retried faster than a young one
+        self.idle_s = self.max_s if idle_s is None else max(float(idle_s), self.max_s)
+        self._clock = clock
         self._next = self.initial_s
+        self._since: float | None = None  # the outage's first next()
 
     def next(self) -> float:
+        now = self._clock()
+        if self._since is None:
+            self._since = now
+        if now - self._since >= self.patient_s:
+            return self.idle_s
         wait = self._next
         self._next = min(2 * self._next, self.max_s)
         return wait
 
     def reset(self) -> None:
         self._next = self.initial_s
+        self._since = None
 
 
 class SilenceClock:

@@ -47,6 +47,13 @@ class DiffDriveOdometry:
         self._imu_yaw0: float | None = None
         self._yaw0 = yaw
 
+    def rebase_imu(self) -> None:
+        """The IMU's heading restarted (its board rebooted: the fused yaw starts again at 0):
+        the next IMU yaw is taken as the current heading, so the pose carries on instead of
+        turning by the IMU's reset."""
+        self._imu_yaw0 = None
+        self._yaw0 = self.yaw
+
     def update(self, sample: EncoderSample, imu_yaw: float | None = None) -> OdometrySample:
         """Advance by one encoder sample; ``imu_yaw`` (rad) is used when ``use_imu`` is set."""
         last, self._last = self._last, sample

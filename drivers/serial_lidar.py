@@ -2,7 +2,8 @@
 
 Shared by the LDS-01 and LDS-02 drivers, which plug in their codec, their revolution
 assembler and their commands. The supervision is the same for both: a port that is missing
-or vanishes is reopened with exponential backoff; a stream that stops (no valid packet for
+or vanishes is reopened with backoff (drivers/health.py: within 0.5 s of its return during the
+first 30 s of an outage, every 2 s after); a stream that stops (no valid packet for
 ``stall_timeout_s``) gets the driver's stall hook (the LDS-01 re-sends 'b'); scans go to a
 plain callback whose exceptions are counted, never allowed to kill the driver.
 
@@ -22,7 +23,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, Protocol, TypeVar
 
 from drivers.clock import DeviceClock
-from drivers.health import Backoff, RateEstimator
+from drivers.health import BACKOFF_INITIAL_S, BACKOFF_MAX_S, Backoff, RateEstimator
 from drivers.scan import Scan
 from drivers.serial_io import SerialLink, SerialLinkError, TapFactory, open_serial
 
@@ -67,7 +68,7 @@ class SerialLidarDriver:
         on_scan: ScanCallback | None = None,
         clock: Callable[[], float] = time.time,
         stall_timeout_s: float = 1.0,
-        backoff_s: tuple[float, float] = (0.1, 2.0),
+        backoff_s: tuple[float, float] = (BACKOFF_INITIAL_S, BACKOFF_MAX_S),
         read_timeout_s: float = 0.05,
     ) -> None:
         self.path = str(path)

@@ -24,6 +24,7 @@ from drivers.scan import Scan
 from firmware_sim.__main__ import build_parser
 from firmware_sim.emulator import EmulatedRobot, EmulatorConfig
 from firmware_sim.faults import FaultLog, FaultScheduler, ScheduledFault, split_faults
+from tb3_common.angles import wrap_angle
 
 NEVER = 100000  # a period so long the timetable never fires during a test: windows by inject()
 
@@ -198,6 +199,35 @@ async def test_opencr_reboot_and_unplug_driver_reconnects_and_drives_again(tmp_p
             n = len(odoms)
             await wait_for(lambda: len(odoms) >= n + 5, timeout=10, what="odometry again")
     assert driver.counters.reconnects >= 2
+
+
+@pytest.mark.timeout(90)
+async def test_a_reboot_does_not_turn_the_imu_odometry(tmp_path: Path) -> None:
+    """The rebooted board's IMU heading starts again at 0: odometry with --use-imu must not
+    take that for the robot turning (it used to turn by the whole heading reached so far)."""
+    odoms: list[OdometrySample] = []
+    async with emulated(tmp_path, f"reboot={NEVER}:1", opencr_link=tmp_path / "opencr") as emu:
+        sched = emu.fault_scheduler
+        assert sched is not None
+        driver = OpenCRDriver(str(tmp_path / "opencr"), use_imu=True, on_odometry=odoms.append)
+        async with running(driver):
+            await wait_for(lambda: driver.ready, timeout=20, what="driver ready")
+            end = time.monotonic() + 1.5  # turn about 1.5 rad: the IMU's heading is far from 0
+            while time.monotonic() < end:
+                driver.set_velocity(0.0, 1.0)
+                await asyncio.sleep(0.05)
+            driver.set_velocity(0.0, 0.0)
+            await asyncio.sleep(0.5)  # standing
+            truth0, odom0 = emu.ground_truth()[3], odoms[-1].yaw
+            await sched.inject("reboot")
+            await wait_for(lambda: driver.counters.losses >= 1 and driver.ready, timeout=30,
+                           what="reconnected after the reboot")  # fmt: skip
+            n = len(odoms)
+            await wait_for(lambda: len(odoms) >= n + 5, timeout=10, what="odometry again")
+            turned_truth = wrap_angle(emu.ground_truth()[3] - truth0)
+            turned_odom = wrap_angle(odoms[-1].yaw - odom0)
+    assert abs(wrap_angle(odom0)) > 0.5  # the heading was far from the IMU's power-up 0
+    assert abs(wrap_angle(turned_odom - turned_truth)) < 0.05, (turned_odom, turned_truth)
 
 
 @pytest.mark.timeout(60)

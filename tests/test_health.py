@@ -12,6 +12,9 @@ import pytest
 from waiting import wait_for
 
 from drivers.health import (
+    BACKOFF_IDLE_S,
+    BACKOFF_MAX_S,
+    BACKOFF_PATIENT_S,
     MAX_LOOK_GAP_S,
     STALL_AFTER_S,
     Backoff,
@@ -41,6 +44,22 @@ def test_backoff_doubles_to_its_limit_and_resets() -> None:
         Backoff(0.0, 1.0)
     with pytest.raises(ValueError):
         Backoff(2.0, 1.0)
+
+
+def test_backoff_finds_a_returning_device_within_half_a_second_then_slows_down() -> None:
+    clock = FakeClock()
+    b = Backoff(clock=clock)  # the defaults: the reconnection policy of drivers/health.py
+    waits = []
+    while clock.now < 100.0 + BACKOFF_PATIENT_S + 10.0:  # a device gone for 40 s
+        waits.append(b.next())
+        clock.now += waits[-1] + 0.001  # each failed attempt costs a millisecond
+    young = waits[: next(i for i, w in enumerate(waits) if w == BACKOFF_IDLE_S)]
+    assert young[:3] == [0.1, 0.2, 0.4] and max(young) == BACKOFF_MAX_S == 0.5
+    assert sum(young) == pytest.approx(BACKOFF_PATIENT_S, abs=0.6)  # 0.5 s apart for 30 s
+    assert set(waits[len(young) :]) == {BACKOFF_IDLE_S}  # then one attempt every 2 s
+    b.reset()  # a session came up: the next outage starts afresh
+    assert b.next() == 0.1
+    assert Backoff(0.2, 3.0, idle_s=1.0).idle_s == 3.0  # never faster than the young phase
 
 
 def looking(clock: FakeClock, rate: RateEstimator, seconds: float, step: float = 0.01) -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 from collections.abc import Callable, Coroutine, Iterable
 from types import TracebackType
 from typing import Any, Generic, Protocol, TypeVar
@@ -68,7 +69,8 @@ class Supervised(Generic[DriverT]):
         self.name = name
         self._factory = factory
         self._fatal = fatal
-        self._backoff = Backoff(backoff_initial_s, backoff_max_s)  # drivers/health.py
+        # plain doubling (drivers/health.py): a driver that fails is a bug, not an outage
+        self._backoff = Backoff(backoff_initial_s, backoff_max_s, patient_s=math.inf)
         self.driver: DriverT | None = None
         self.restarts = 0
         self.last_failure: str | None = None

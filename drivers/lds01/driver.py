@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from drivers.health import BACKOFF_INITIAL_S, BACKOFF_MAX_S
 from drivers.lds01.assembler import LDS01Assembler
 from drivers.lds01.codec import BAUDRATE, CMD_START, CMD_STOP, ChecksumMode, LDS01Codec
 from drivers.serial_lidar import ScanCallback, SerialLidarDriver
@@ -34,7 +35,7 @@ class LDS01Driver(SerialLidarDriver):
         frame_id: str = "base_scan",
         clock: Callable[[], float] = time.time,
         stall_timeout_s: float = 1.0,
-        backoff_s: tuple[float, float] = (0.1, 2.0),
+        backoff_s: tuple[float, float] = (BACKOFF_INITIAL_S, BACKOFF_MAX_S),
     ) -> None:
         super().__init__(
             path,

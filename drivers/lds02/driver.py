@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from drivers.health import BACKOFF_INITIAL_S, BACKOFF_MAX_S
 from drivers.lds02.assembler import LDS02Assembler
 from drivers.lds02.codec import BAUDRATE, LDS02Codec
 from drivers.serial_lidar import ScanCallback, SerialLidarDriver
@@ -32,7 +33,7 @@ class LDS02Driver(SerialLidarDriver):
         frame_id: str = "base_scan",
         clock: Callable[[], float] = time.time,
         stall_timeout_s: float = 1.0,
-        backoff_s: tuple[float, float] = (0.1, 2.0),
+        backoff_s: tuple[float, float] = (BACKOFF_INITIAL_S, BACKOFF_MAX_S),
     ) -> None:
         super().__init__(
             path,

@@ -321,6 +321,10 @@ class OpenCRDriver(DynamixelWheelSource[OpenCRSample]):
     def _make_sample(self, stamp: float, t: dict[str, ItemValue]) -> OpenCRSample:
         assert self._odometry is not None
         millis = int(t["millis"])
+        if self._millis is not None and millis < self._millis:
+            # a reboot: the IMU's fused heading restarts at 0 with the board; without this the
+            # odometry (with --use-imu) would turn by the heading the robot had reached
+            self._odometry.rebase_imu()
         left, right = self._encoder_ticks(
             (int(t["present_position_left"]), int(t["present_position_right"])), millis
         )

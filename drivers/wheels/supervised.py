@@ -7,9 +7,9 @@ does (``_session``), how to stop it (``_on_stop``) and to close it (``_close``).
 the base keeps the health every wheel source reports alike (drivers/health.py):
 
 - states ``connecting`` → ``connected`` → (lost / silent) → ``disconnected`` → wait (one
-  :class:`~drivers.health.Backoff`: 0.2 s doubling to 2 s) → ``connecting`` …; ``stopped``
-  when ``run()`` ends. Only ``fatal_errors`` (the wrong device: retrying cannot fix it) end
-  ``run()``;
+  :class:`~drivers.health.Backoff`: 0.1 s doubling to 0.5 s, every 2 s once the outage has
+  lasted 30 s) → ``connecting`` …; ``stopped`` when ``run()`` ends. Only ``fatal_errors``
+  (the wrong device: retrying cannot fix it) end ``run()``;
 - *stalled*: connected, but no sample for ``STALL_AFTER_S`` (0.5 s, the cmd_vel deadman):
   ``status()["stalled"]``, the rate shows 0, ``counters.stalls`` +1 and ``last_error`` say
   so; the next sample ends it (``counters.recoveries`` +1);
