@@ -17,6 +17,10 @@ revolutions are dropped, oldest first (at most MAX_QUEUED_SCANS wait); a revolut
 odometry does not cover it, or whose stamps lie in the future, is dropped rather than
 localized; the heartbeat and the cmd_vel deadman run in the wheel driver's own task and are
 never queued behind a revolution. ``status()["overload"]`` says how far behind the bridge is.
+
+Beside this module: which drivers the configuration names (bridge/service/devices.py), the
+estimator it configures (bridge/service/estimator.py) and the NS/status document
+(bridge/service/status.py).
 """
 
 from __future__ import annotations
@@ -39,44 +43,32 @@ from bridge.logs.record import ServiceRecording
 from bridge.net.payloads import CmdVel, InitialPoseCommand, PoseQuality
 from bridge.net.security import exposure_warning
 from bridge.net.zenoh_io import ZenohIO, ZenohSetupError, zenoh_config
+from bridge.service.devices import FATAL_DEVICE_ERRORS, make_lidar, make_wheels
+from bridge.service.estimator import build_localizer, build_ray_caster, initialize
 from bridge.service.localizer import (
     Localizer,
     OdometryHistory,
     PoseResult,
     RevolutionMotion,
-    cov3_from_ros,
     revolution_motion,
 )
 from bridge.service.overload import OverloadMonitor
+from bridge.service.status import ProblemReporter, service_status
 from bridge.service.supervisor import NamedTask, Supervised, TaskSupervisor
-from drivers.can.driver import CanWheelDriver
 from drivers.health import RateEstimator, percentiles
-from drivers.lds01 import RANGE_MAX_M as LDS01_RANGE_MAX_M
 from drivers.lds01 import LDS01Driver
-from drivers.lds02 import RANGE_MAX_M as LDS02_RANGE_MAX_M
 from drivers.lds02 import LDS02Driver
-from drivers.opencr.driver import FirmwareMismatchError, OpenCRDriver, WrongDeviceError
 from drivers.samples import OdometrySample
 from drivers.scan import Scan
-from drivers.serial_io import TapFactory
 from drivers.tb3_models import TB3Model, model_by_name
 from drivers.wheels import WheelSource
-from drivers.wheels.dynamixel import default_client_factory
-from drivers.xl430.driver import WrongMotorError, XL430Driver
 from estimator.maps import OccupancyGrid
-from estimator.mcl import MCLConfig
-from estimator.raycast import RayCaster, make_ray_caster
+from estimator.raycast import RayCaster
 
 __all__ = ["FATAL_DEVICE_ERRORS", "LIDAR_DOWN_S", "BridgeService", "PoseEvent", "percentiles"]
 
 log = logging.getLogger(__name__)
 
-# the wrong device or firmware on a port: retrying cannot help (drivers' own fatal errors)
-FATAL_DEVICE_ERRORS: tuple[type[BaseException], ...] = (
-    WrongDeviceError,
-    FirmwareMismatchError,
-    WrongMotorError,
-)
 MAX_FUTURE_S = 0.05  # a revolution whose first reading is this much after its arrival is mistimed
 LIDAR_DOWN_S = 0.6  # three missed LDS-01 revolutions: switch to odometry-only poses
 FALLBACK_PERIOD_S = 0.2  # odometry-only poses at the scan rate
@@ -148,68 +140,33 @@ class BridgeService:
         self.overload = OverloadMonitor()  # drops by cause, loop lag, revolutions per second
         self._jobs: asyncio.Queue[_ScanJob] = asyncio.Queue()
         self._busy = False
-        self._started = time.monotonic()
+        self.started = time.monotonic()
         self._last_scan = time.monotonic()
         self._last_particles = 0.0
         self._executor: ThreadPoolExecutor | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._reported: dict[str, str | None] = {}
+        self._problems = ProblemReporter(config.devices.lidar_model)
         # --record / --record-raw (bridge/logs/record.py); before the drivers open their ports
         rec = config.record
         recording = rec.out is not None or rec.raw is not None
         self.recording = ServiceRecording(rec.out, rec.raw) if recording else None
         if self.recording is not None:
             self.listeners.append(self.recording.pose)
+        # the devices (bridge/service/devices.py), each rebuilt by its supervisor after a failure
+        wheels = functools.partial(
+            make_wheels, config.devices, clock=clock, recording=self.recording,
+            on_odometry=self._on_odometry,
+        )  # fmt: skip
+        lidar = functools.partial(
+            make_lidar, config.devices, clock=clock, recording=self.recording,
+            on_scan=self._on_scan,
+        )  # fmt: skip
         self.wheels: Supervised[WheelSource] = Supervised(
-            "wheels", self._make_wheels, fatal=FATAL_DEVICE_ERRORS
+            "wheels", wheels, fatal=FATAL_DEVICE_ERRORS
         )
-        self.lidar = Supervised("lidar", self._make_lidar, fatal=FATAL_DEVICE_ERRORS)
-
-    # -- devices ------------------------------------------------------------------------------
-
-    def _make_wheels(self) -> WheelSource:
-        """The wheel source: CAN encoders (--can), XL430 motors through a U2D2 (--motors), or the OpenCR."""
-        d, on_odom = self.config.devices, self._on_odometry
-        if d.can is not None:
-            # CAN encoders carry no model information: the configured model, else a burger
-            return CanWheelDriver(
-                d.can, model=d.model or "burger", on_odometry=on_odom, clock=self.clock
-            )
-        raw = self._raw_tap()  # --record-raw: the port's bytes to the recording
-        factory = functools.partial(default_client_factory, tap=raw) if raw is not None else None
-        if d.motors is not None:
-            return XL430Driver(
-                d.motors,
-                baudrate=d.motors_baud,
-                model=d.model,
-                on_odometry=on_odom,
-                clock=self.clock,
-                client_factory=factory,
-            )
-        return OpenCRDriver(
-            d.opencr,
-            baudrate=d.opencr_baud,
-            model=d.model,
-            use_imu=d.use_imu,
-            on_odometry=on_odom,
-            on_sample=self.recording.opencr_sample if self.recording is not None else None,
-            clock=self.clock,
-            client_factory=factory,
+        self.lidar: Supervised[LDS01Driver | LDS02Driver] = Supervised(
+            "lidar", lidar, fatal=FATAL_DEVICE_ERRORS
         )
-
-    def _raw_tap(self) -> TapFactory | None:
-        raw = self.recording.raw if self.recording is not None else None
-        return raw.tap if raw is not None else None
-
-    def _make_lidar(self) -> LDS01Driver | LDS02Driver:
-        d = self.config.devices
-        cls = LDS01Driver if d.lidar_model == "lds01" else LDS02Driver
-        kwargs: dict[str, Any] = {"on_scan": self._on_scan, "clock": self.clock}
-        if d.lidar_baud is not None:
-            kwargs["baudrate"] = d.lidar_baud
-        lidar = cls(d.lidar, **kwargs)
-        lidar.tap = self._raw_tap()
-        return lidar
 
     @property
     def model(self) -> TB3Model | None:
@@ -299,64 +256,29 @@ class BridgeService:
         if self.localizer is None or self._executor is None:
             self._pending_initial = cmd  # applied when the estimator starts
             return
-        future = self._executor.submit(_initialize, self.localizer, cmd)
+        future = self._executor.submit(initialize, self.localizer, cmd)
         future.add_done_callback(_log_failure("initial pose"))
 
     # -- tasks ----------------------------------------------------------------------------------------
 
-    def _lidar_limits(self) -> tuple[float, float]:
-        """(range_min, range_max) m of the configured lidar (docs/protocols/lds.md §3, §5)."""
-        if self.config.devices.lidar_model == "lds01":
-            return 0.12, LDS01_RANGE_MAX_M
-        return 0.16, LDS02_RANGE_MAX_M
-
     async def _build_ray_caster(self) -> None:
-        """The beam model's lookup table depends on the map and the lidar's range only, so it
-        is built (or loaded from its disk cache, ~15 ms) before any device starts: on a map's
-        first run the build takes 10-20 s, which would otherwise leave the devices running
-        without an estimator."""
+        """Before any device starts (bridge/service/estimator.py), on the estimator thread."""
         assert self._loop is not None and self._executor is not None
-        _, range_max = self._lidar_limits()
-        max_range = float(dict(self.config.beam_model).get("max_range", range_max))
         self._caster = await self._loop.run_in_executor(
-            self._executor, make_ray_caster, self.grid, max_range, "auto"
+            self._executor, build_ray_caster, self.grid, self.config
         )
-        log.info("ray caster: %s", self._caster.summary())
-        if self._caster.build_time_s > 2.0:
-            log.warning(
-                "built the ray-casting table for this map in %.0f s (cached for the next runs)",
-                self._caster.build_time_s,
-            )
 
     async def _start_estimator(self) -> Localizer:
         """Wait for the model (the OpenCR tells it), build the localizer on the estimator thread."""
         while (model := self.model) is None:
             await asyncio.sleep(0.1)
-        cfg = self.config
-        range_min, range_max = self._lidar_limits()
-        mcl_kw = dict(cfg.mcl)
-        if cfg.estimator.particles is not None:
-            mcl_kw["particles"] = cfg.estimator.particles
-        if cfg.command == "sim":
-            mcl_kw.setdefault("seed", cfg.sim.seed)
-
-        def build() -> Localizer:
-            loc = Localizer(
-                self.grid,
-                laser_pose=model.laser_pose,  # the model's description (drivers/tb3_models.py)
-                range_min=range_min,
-                range_max=range_max,
-                config=MCLConfig(**mcl_kw),
-                beam_params=dict(cfg.beam_model),
-                caster=self._caster,
-            )
-            return loc
-
         assert self._loop is not None and self._executor is not None
-        localizer = await self._loop.run_in_executor(self._executor, build)
+        localizer = await self._loop.run_in_executor(
+            self._executor, build_localizer, self.grid, self.config, model, self._caster
+        )
         if self._pending_initial is not None:
             await self._loop.run_in_executor(
-                self._executor, _initialize, localizer, self._pending_initial
+                self._executor, initialize, localizer, self._pending_initial
             )
             self._pending_initial = None
         self.localizer = localizer
@@ -446,27 +368,9 @@ class BridgeService:
         while True:
             await asyncio.sleep(period)
             doc = self.status()
-            self._report_device_problems(doc["devices"])
+            self._problems.report(doc["devices"])
             if self.io is not None:
                 self.io.publish_status(doc)
-
-    def _report_device_problems(self, devices: dict[str, dict[str, Any]]) -> None:
-        """First-day help: say once, in plain words, what each device's new problem is."""
-        for name, st in devices.items():
-            problem = st.get("last_error") if not st.get("connected") else None
-            if (
-                name == "lidar"
-                and st.get("connected")
-                and st.get("rate_hz", 0) == 0
-                and time.monotonic() - self._started > 5
-            ):
-                problem = (
-                    f"{st.get('port')}: the lidar sends no valid revolutions: is it spinning, and is it an "
-                    f"{self.config.devices.lidar_model.upper()} (--lidar-model lds01 at 230400 baud, lds02 at 115200)?"
-                )
-            if problem and problem != self._reported.get(name):
-                log.warning("%s: %s", name, problem)
-            self._reported[name] = problem
 
     # -- health ---------------------------------------------------------------------------------------
 
@@ -474,39 +378,18 @@ class BridgeService:
         return self._pose_rate.rate_hz()
 
     def status(self) -> dict[str, Any]:
-        last = self.last_pose
-        model = self.model
-        return {
-            "stamp": self.clock(),
-            "uptime_s": round(time.monotonic() - self._started, 1),
-            "command": self.config.command,
-            "model": model.name if model else None,
-            "asyncio_tasks": _asyncio_tasks(),  # a soak watches this stay flat
-            "devices": {"wheels": _safe_status(self.wheels), "lidar": _safe_status(self.lidar)},
-            "estimator": {
-                "ready": self.localizer is not None,
-                "pose_source": last.source if last else None,
-                "update_ms": percentiles(self.update_ms),
-                "scans_received": self.scans_received,
-                "scans_dropped": self.scans_dropped,
-                "odometry_waits_expired": self.odometry_waits_expired,
-                "revolutions_hz": self.overload.revolutions_hz(),
-                "deskew": self.config.estimator.deskew,
-                # what make_ray_caster(..., "auto") chose, with its accuracy_within_one_cell
-                "ray_caster": self._caster.describe() if self._caster is not None else None,
-                **(self.localizer.status() if self.localizer else {}),
-            },
-            "pose": {
-                "published": self.poses_published,
-                "rate_hz": round(self.pose_rate_hz(), 2),
-                "latency_ms": percentiles(self.latencies_ms),
-                "last": {"stamp": last.stamp, "x": last.x, "y": last.y, "yaw": last.yaw}
-                if last
-                else None,
-            },
-            "overload": self.overload.status(self._jobs.qsize()),
-            "zenoh": self.io.status() if self.io else None,
-        }
+        """The NS/status document (bridge/service/status.py)."""
+        return service_status(self)
+
+    @property
+    def queued_scans(self) -> int:
+        """Revolutions waiting for the estimator."""
+        return self._jobs.qsize()
+
+    @property
+    def ray_caster(self) -> RayCaster | None:
+        """The beam model's ray caster, once built (before the devices start)."""
+        return self._caster
 
     # -- lifecycle -------------------------------------------------------------------------------------
 
@@ -582,22 +465,6 @@ class BridgeService:
                 log.info("%s stopped (%s)", device.name, done)
 
 
-def _safe_status(device: Supervised) -> dict[str, Any]:
-    try:
-        return device.status()
-    except Exception as exc:  # a status bug must not stop NS/status
-        return {"connected": False, "status_error": str(exc)}
-
-
-def _initialize(localizer: Localizer, cmd: InitialPoseCommand) -> None:
-    """An NS/initialpose request, converted to the Localizer's plain values."""
-    if cmd.global_localization:
-        localizer.initialize_global()
-    else:
-        cov = None if cmd.covariance is None else cov3_from_ros(cmd.covariance)
-        localizer.initialize_pose((cmd.x, cmd.y, cmd.yaw), cov)
-
-
 def _log_failure(what: str) -> Callable[[Any], None]:
     def done(future: Any) -> None:
         exc = future.exception()
@@ -605,11 +472,3 @@ def _log_failure(what: str) -> Callable[[Any], None]:
             log.error("%s failed: %s", what, exc)
 
     return done
-
-
-def _asyncio_tasks() -> int | None:
-    """Tasks alive on the running event loop (None off the loop)."""
-    try:
-        return len(asyncio.all_tasks())
-    except RuntimeError:
-        return None
