@@ -133,18 +133,10 @@ class PickQuery:
         b, n_cand = self.bins, self.n_cand
         live, base, rows, fu, fv = self._per_pose(u, v)
         k, idx, at, code, level, along = self._scratch(m, n_beams)
-        two_pi = 2.0 * math.pi
-        phi = np.mod(phi, two_pi)
-        bin_scale = b / two_pi
-        # bin k = round((φ + α)/Δθ) mod b; the angles shifted up by whole turns keep every sum
-        # positive, so truncation is the floor; the sum is cast to int32 as it is written
-        turns = math.ceil(max(0.0, -float(angles.min(initial=0.0))) / two_pi) + 1.0
-        np.add(
-            (phi * bin_scale)[:, None],
-            (angles * bin_scale + (turns * b + 0.5))[None, :],
-            out=k,
-            casting="unsafe",
-        )
+        phi = np.mod(phi, 2.0 * math.pi)
+        bin_scale, beam_bins = self._beam_bins(angles)
+        # the sum is cast to int32 as it is written
+        np.add((phi * bin_scale)[:, None], beam_bins[None, :], out=k, casting="unsafe")
         k &= b - 1
         np.add(k, base[:, None], out=idx)
         self.pick.take(idx, out=code)  # the candidate per ray
@@ -169,6 +161,15 @@ class PickQuery:
             z[~live] = np.float32(offset)
         return z
 
+    def _beam_bins(self, angles: np.ndarray) -> tuple[float, np.ndarray]:
+        """Bins per radian, and each beam's angle in bins plus whole turns and ½, for both the
+        numpy passes and the kernels: bin k = ⌊φ · bins/2π + that⌋ mod bins is round((φ + α)/Δθ)
+        mod bins, the turns keeping every sum positive so that truncation is the floor."""
+        two_pi = 2.0 * math.pi
+        bin_scale = self.bins / two_pi
+        turns = math.ceil(max(0.0, -float(angles.min(initial=0.0))) / two_pi) + 1.0
+        return bin_scale, angles * bin_scale + (turns * self.bins + 0.5)
+
     def _slide_for(self, scale: float, offset: float, dtype: Any = np.float32) -> np.ndarray:
         """The slide table as scale · slide + offset, computed once per (scale, offset, dtype)."""
         key = (float(scale), float(offset), np.dtype(dtype).str)
@@ -189,15 +190,13 @@ class PickQuery:
         offset: float,
     ) -> tuple[Any, ...]:
         """The arguments of the compiled kernels (pick_kernel.py) but the outputs."""
-        b = self.bins
-        two_pi = 2.0 * math.pi
-        bin_scale = b / two_pi
-        turns = math.ceil(max(0.0, -float(angles.min(initial=0.0))) / two_pi) + 1.0
+        bin_scale, beam_bins = self._beam_bins(angles)
         geo = np.array(
-            [self.wp, self.hp, self.s2, b, self.res * scale, bin_scale, self.dead_row], float
+            [self.wp, self.hp, self.s2, self.bins, self.res * scale, bin_scale, self.dead_row],
+            float,
         )
         beams = np.zeros((5, max(2, angles.size)))  # rows 3-4 hold two numbers each
-        beams[0, : angles.size] = angles * bin_scale + (turns * b + 0.5)
+        beams[0, : angles.size] = beam_bins
         beams[1, : angles.size], beams[2, : angles.size] = np.cos(angles), np.sin(angles)
         beams[3, :2] = offset, float(self.max_range) * scale + offset
         beams[4, 0] = float(self.quantum) * scale
