@@ -11,19 +11,27 @@ threads (from /proc) and the bridge's asyncio tasks (NS/status) at start and end
 error outside fault windows. ``--mode can`` uses CAN encoders instead of the OpenCR, ``--mode sim``
 runs ``tb3-bridge sim`` with the same faults. docs/reliability.md ("Soak") says how each figure is
 computed.
+
+It cannot end silently: ``--json`` is rewritten every minute (``"complete": false`` until the
+end), SIGTERM, SIGHUP and Ctrl-C end the run with the figures so far (printed and written), a
+process that dies ends it the same way with its last stderr, and the children get SIGTERM if
+the soak itself is killed (PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,23 +44,15 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _machine import machine_line  # noqa: E402
-from soak_figures import (  # noqa: E402
-    GRACE_S,
-    device_counters,
-    excluded,
-    healthy,
-    lost_outside,
-    pose_errors,
-    read_windows,
-    recoveries,
-    ttr_summary,
-)
+from soak_figures import GRACE_S, device_counters, healthy, read_windows, ttr_summary  # noqa: E402
+from soak_report import analyse, print_report, progress_line, write_json  # noqa: E402
 
 from firmware_sim.patrol import default_patrol  # noqa: E402
 
 START_POSE = (-2.0, -0.5, 0.0)
 SETTLE_S = 20.0  # before the first fault: MCL converging, left out of the error figures
 WINDOW_GAP_S = GRACE_S + 5.0  # between two windows: the grace, then 5 s of clean tracking
+STATUS_HZ = 5.0  # NS/status this often: times to recover to 0.2 s (the bridge's default is 1 Hz)
 # default fault timetable for a run of M minutes: each kind a few times an hour, at least once
 # in a 1-minute run (the scheduler runs windows one after another, WINDOW_GAP_S apart)
 KINDS_EVERY_S = {
@@ -127,11 +127,16 @@ def proc_figures(pid: int) -> dict[str, float | None]:
 
 @dataclass
 class Watch:
-    """Everything the client sees: poses, the truth, NS/status (all appended by Zenoh threads)."""
+    """Everything the client sees: poses, the truth, NS/status (all appended by Zenoh threads);
+    per status: its health (soak_figures.healthy) and the counters lost revolutions are
+    attributed with (scans received, revolutions dropped, lidar packets missing, poses
+    published; benchmarks/soak_report.py)."""
 
     poses: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     truth: list[tuple[float, float, float, float]] = field(default_factory=list)
     status: dict[str, Any] = field(default_factory=dict)
+    health: list[tuple[float, bool]] = field(default_factory=list)
+    counts: list[tuple[float, int, int, int, int]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_pose(self, sample: zenoh.Sample) -> None:
@@ -147,12 +152,38 @@ class Watch:
 
     def on_status(self, sample: zenoh.Sample) -> None:
         doc = json.loads(sample.payload.to_bytes())
+        now = time.time()
+        est, over = doc.get("estimator") or {}, doc.get("overload") or {}
+        lidar = (doc.get("devices") or {}).get("lidar") or {}
+        published = (doc.get("pose") or {}).get("published") or 0
+        counts = (now, int(est.get("scans_received") or 0),
+                  int(over.get("dropped_revolutions") or 0), int(lidar.get("missing_packets") or 0),
+                  int(published))  # fmt: skip
         with self.lock:
             self.status = doc
+            self.health.append((now, healthy(doc)))
+            self.counts.append(counts)
 
     def latest_truth(self) -> tuple[float, float, float] | None:
         with self.lock:
             return self.truth[-1][1:] if self.truth else None
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, list[Any], list[Any]]:
+        with self.lock:
+            poses = np.array(self.poses, dtype=float).reshape(-1, 5)
+            truth = np.array(self.truth, dtype=float).reshape(-1, 4)
+            return poses, truth, list(self.health), list(self.counts)
+
+
+_LIBC = ctypes.CDLL(None) if sys.platform == "linux" else None  # looked up before any fork
+_PR_SET_PDEATHSIG = 1  # prctl(2)
+
+
+def _die_with_parent() -> None:
+    """In a child before exec: SIGTERM it when the soak (the thread that started it) dies,
+    however it dies — a killed soak leaves no emulator or bridge behind."""
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
 
 
 class Soak:
@@ -165,6 +196,9 @@ class Soak:
         emu_ep, bridge_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
         py = sys.executable
         zenoh_flags = ["--zenoh-multicast", "off"]
+        config = workdir / "bridge.toml"
+        config.write_text(f"[estimator]\nstatus_hz = {STATUS_HZ:g}\n")
+        zenoh_flags_bridge = [*zenoh_flags, "--config", str(config)]
         fault_flags = ["--faults", faults, "--fault-log", str(self.fault_log), "--seed", str(seed)]
         self.argv: dict[str, list[str]] = {}
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -176,7 +210,7 @@ class Soak:
             self.argv["bridge"] = [py, "-m", "bridge.cli", "run", "--can", can, "--model", "burger",
                                    "--lidar", str(workdir / "lidar"),
                                    "--initial-pose=" + ",".join(f"{v:g}" for v in START_POSE),
-                                   "--zenoh-listen", bridge_ep, *zenoh_flags, "--view", "off", "--json"]  # fmt: skip
+                                   "--zenoh-listen", bridge_ep, *zenoh_flags_bridge, "--view", "off", "--json"]  # fmt: skip
             self.procs["emulator"] = self._spawn("emulator")
             self._wait_path(workdir / "lidar", 60.0)
         elif mode == "run":
@@ -186,12 +220,12 @@ class Soak:
             self.argv["bridge"] = [py, "-m", "bridge.cli", "run", "--opencr", str(workdir / "opencr"),
                                    "--lidar", str(workdir / "lidar"),
                                    "--initial-pose=" + ",".join(f"{v:g}" for v in START_POSE),
-                                   "--zenoh-listen", bridge_ep, *zenoh_flags, "--view", "off", "--json"]  # fmt: skip
+                                   "--zenoh-listen", bridge_ep, *zenoh_flags_bridge, "--view", "off", "--json"]  # fmt: skip
             self.procs["emulator"] = self._spawn("emulator")
             self._wait_path(workdir / "lidar", 60.0)
         elif mode == "sim":
             self.argv["bridge"] = [py, "-m", "bridge.cli", "sim", "--drive", "zenoh", *fault_flags,
-                                   "--zenoh-listen", bridge_ep, *zenoh_flags, "--view", "off", "--json"]  # fmt: skip
+                                   "--zenoh-listen", bridge_ep, *zenoh_flags_bridge, "--view", "off", "--json"]  # fmt: skip
         else:
             raise ValueError(f"mode {mode!r}: run, can or sim")
         self.procs["bridge"] = self._spawn("bridge")
@@ -217,7 +251,11 @@ class Soak:
     def _spawn(self, name: str) -> subprocess.Popen[bytes]:
         with (self.dir / f"{name}.err").open("wb") as err:
             return subprocess.Popen(
-                self.argv[name], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err
+                self.argv[name],
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                preexec_fn=_die_with_parent,
             )
 
     def _wait_path(self, path: Path, timeout: float) -> None:
@@ -286,63 +324,48 @@ class Soak:
         self.session.close()
 
 
-def analyse(soak: Soak, since: float, health: list[tuple[float, bool]]) -> dict[str, Any]:
-    now = time.time()
-    windows = soak.windows()
+class SoakStopped(Exception):
+    """The soak was asked to stop (a signal) before its end."""
+
+
+def _figures_now(soak: Soak, since: float) -> dict[str, Any]:
+    poses, truth, health, counts = soak.watch.snapshot()
+    return analyse(soak.windows(), poses, truth, health, counts, since, time.time())
+
+
+def _report(
+    soak: Soak, a: dict[str, Any], fig0: dict[str, Any], trend: list[dict[str, Any]], **about: Any
+) -> dict[str, Any]:
     with soak.watch.lock:
-        poses = np.array(soak.watch.poses, dtype=float).reshape(-1, 5)
-        truth = np.array(soak.watch.truth, dtype=float).reshape(-1, 4)
-    order = np.argsort(poses[:, 1], kind="stable")
-    poses = poses[order]
-    stamps = poses[:, 1]
-    spans = excluded(windows, now)
-    lost, gaps = lost_outside(stamps, spans, since)
-    per_kind: dict[str, int] = {}
-    for w in windows:
-        per_kind[w["kind"]] = per_kind.get(w["kind"], 0) + 1
-    rec = recoveries(stamps, windows, health, now)
-    return {
-        "faults": per_kind,
-        "windows": windows,
-        "recoveries": rec,
-        "poses": int(len(poses)),
-        "lost_outside": lost,
-        "gaps_outside": gaps[:50],
-        "errors_outside": pose_errors(poses, truth, spans, since),
-    }
-
-
-def _progress(
-    minute: float, total: float, a: dict[str, Any], fig: dict[str, Any], fig0: dict[str, Any]
-) -> str:
-    b, b0 = fig["bridge"], fig0["bridge"]
-    e = a["errors_outside"]
-    err = (f"err p50 {e['position_cm']['p50']} cm p95 {e['position_cm']['p95']} cm"
-           if e.get("n") else "err -")  # fmt: skip
-    return (f"[soak] {minute:.0f}/{total:g} min: faults {json.dumps(a['faults'], sort_keys=True)} "
-            f"poses {a['poses']} lost-outside {a['lost_outside']} {err} | bridge rss {b0['rss_mb']}→{b['rss_mb']} MB "
-            f"fds {b0['fds']}→{b['fds']} threads {b0['threads']}→{b['threads']} tasks {b0['asyncio_tasks']}→{b['asyncio_tasks']} "
-            + (f" | emulator rss {fig0['emulator']['rss_mb']}→{fig['emulator']['rss_mb']} MB"
-               if "emulator" in fig else "")
-            + f" | recovered {_recovered_text(ttr_summary(a['recoveries']))}")  # fmt: skip
-
-
-def _recovered_text(by: dict[str, Any]) -> str:
-    return " ".join(f"{k} {d['recovered']}/{d['ended']} (ttr max {d['ttr_max_s']} s)"
-                    for k, d in sorted(by.items()))  # fmt: skip
+        status = dict(soak.watch.status)
+    return {**a, "recovery": ttr_summary(a["recoveries"]), "start": fig0, "end": soak.figures(),
+            "trend": trend, "counters": device_counters(status),
+            "commands_sent": soak.commands_sent, "workdir": str(soak.dir), "argv": soak.argv,
+            **about}  # fmt: skip
 
 
 def run_soak(
-    minutes: float, seed: int = 0, faults: str | None = None, out=print, mode: str = "run"
+    minutes: float,
+    seed: int = 0,
+    faults: str | None = None,
+    out: Callable[[str], None] = print,
+    mode: str = "run",
+    checkpoint: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """The whole soak (also called in-process by tests/test_soak.py); returns the report."""
+    """The whole soak (also called in-process by tests/test_soak.py); returns the report.
+
+    ``checkpoint`` gets the report so far every minute, and once more if the run ends early
+    (with ``stopped``: why) before the exception goes on."""
     workdir = Path(tempfile.mkdtemp(prefix="tb3-soak-"))
     after_s = 60.0  # the bridge's start-up on a loaded machine, then SETTLE_S of clean tracking
     spec = faults or default_faults(minutes, after_s, mode)
     out(f"faults: {spec}")
     soak = Soak(workdir, spec, seed, mode)
     t_emu = time.time()
-    health: list[tuple[float, bool]] = []
+    about: dict[str, Any] = {"faults_spec": spec, "minutes": minutes, "mode": mode,
+                             "minutes_done": 0.0, "complete": False}  # fmt: skip
+    fig0: dict[str, Any] | None = None
+    trend: list[dict[str, Any]] = []
     try:
         soak.wait_poses(after_s - 5.0)
         soak.start_driving()
@@ -355,46 +378,38 @@ def run_soak(
         next_line = time.time() + 60.0
         while time.time() < end:
             time.sleep(1.0)
-            with soak.watch.lock:
-                health.append((time.time(), healthy(soak.watch.status)))
             soak.check_alive()
             if time.time() >= next_line:
                 next_line += 60.0
-                a = analyse(soak, since, health)
-                out(
-                    _progress(
-                        (time.time() - t_emu - after_s) / 60.0, minutes, a, soak.figures(), fig0
-                    )
-                )
+                about["minutes_done"] = round((time.time() - t_emu - after_s) / 60.0, 2)
+                a, fig = _figures_now(soak, since), soak.figures()
+                trend.append({"minute": about["minutes_done"], "load": os.getloadavg()[0], **fig})
+                out(progress_line(about["minutes_done"], minutes, a, fig, fig0))
+                if checkpoint is not None:
+                    checkpoint(_report(soak, a, fig0, trend, **about))
         time.sleep(GRACE_S)  # the last window's recovery
-        a = analyse(soak, since, health)
-        fig1 = soak.figures()
-        with soak.watch.lock:
-            status = dict(soak.watch.status)
-        report = {**a, "recovery": ttr_summary(a["recoveries"]), "start": fig0, "end": fig1,
-                  "counters": device_counters(status), "commands_sent": soak.commands_sent,
-                  "faults_spec": spec, "minutes": minutes, "workdir": str(workdir),
-                  "mode": mode, "argv": soak.argv}  # fmt: skip
-        return report
+        about.update(minutes_done=float(minutes), complete=True)
+        return _report(soak, _figures_now(soak, since), fig0, trend, **about)
+    except BaseException as exc:
+        if checkpoint is not None and fig0 is not None:
+            about["stopped"] = f"{type(exc).__name__}: {exc}"
+            about["minutes_done"] = round(max(0.0, time.time() - t_emu - after_s) / 60.0, 2)
+            checkpoint(_report(soak, _figures_now(soak, since), fig0, trend, **about))
+        raise
     finally:
         soak.close()
 
 
-def print_report(r: dict[str, Any], out=print) -> None:
-    out(
-        f"\nsoak: {r['minutes']:g} min of faults, {r['poses']} poses, {r['commands_sent']} cmd_vel sent"
-    )
-    out(f"faults injected: {json.dumps(r['faults'], sort_keys=True)}")
-    for kind, d in sorted(r["recovery"].items()):
-        out(f"  {kind}: {d['recovered']}/{d['ended']} recovered, time to recover median "
-            f"{d['ttr_median_s']} s, max {d['ttr_max_s']} s")  # fmt: skip
-    out(f"poses lost outside fault windows (+{GRACE_S:g} s grace): {r['lost_outside']}"
-        + (f"  gaps (stamp, s): {r['gaps_outside'][:10]}" if r["gaps_outside"] else ""))  # fmt: skip
-    out(f"pose error outside fault windows: {json.dumps(r['errors_outside'])}")
-    for who in r["start"]:
-        s, e = r["start"][who], r["end"][who]
-        out(f"{who}: " + ", ".join(f"{k} {s.get(k)} → {e.get(k)}" for k in s))
-    out(f"bridge counters at the end: {json.dumps(r['counters'])}")
+def _stop_on_signals() -> None:
+    """SIGTERM / SIGHUP / SIGINT: end the run with its figures (SoakStopped); once only."""
+
+    def stop(signum: int, frame: object) -> None:
+        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)  # the cleanup must finish
+        raise SoakStopped(f"signal {signal.Signals(signum).name}")
+
+    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+        signal.signal(sig, stop)
 
 
 def main() -> int:
@@ -412,19 +427,35 @@ def main() -> int:
     )
     ap.add_argument("--mode", choices=("run", "can", "sim"), default="run",
                     help="run: python -m firmware_sim + tb3-bridge run (default); can: the same with CAN encoders instead of the OpenCR; sim: tb3-bridge sim")  # fmt: skip
-    ap.add_argument("--json", type=Path, metavar="OUT", help="write the whole report as JSON")
+    ap.add_argument("--json", type=Path, metavar="OUT",
+                    help="write the report as JSON (rewritten every minute while it runs)")  # fmt: skip
     args = ap.parse_args()
 
     def out(line: str) -> None:
         print(line, flush=True)
 
+    last: list[dict[str, Any]] = []
+
+    def checkpoint(report: dict[str, Any]) -> None:
+        last[:] = [report]
+        if args.json:
+            write_json(args.json, report)
+
+    _stop_on_signals()
     out(machine_line())
     out("command: " + shlex.join([Path(sys.executable).name, *sys.argv]))
-    out(f"started {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}")
-    report = run_soak(args.minutes, args.seed, args.faults, out, args.mode)
+    out(f"started {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, pid {os.getpid()}")
+    try:
+        report = run_soak(args.minutes, args.seed, args.faults, out, args.mode, checkpoint)
+    except (SoakStopped, Exception) as exc:
+        out(f"soak ended early at {time.strftime('%H:%M:%S UTC', time.gmtime())}: "
+            f"{type(exc).__name__}: {exc}")  # fmt: skip
+        if last:
+            print_report(last[0], out)
+        return 1
+    checkpoint(report)
     print_report(report, out)
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=1))
+    out(f"ended {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}")
     return 0
 
 

@@ -12,6 +12,7 @@ import numpy as np
 REVOLUTION_S = 0.2  # LDS-01 at 300 rpm: one pose per revolution
 GRACE_S = 10.0  # after a window ends, the bridge's recovery time is still the fault's
 RECOVERED_RUN = 3  # poses in a row, each < 2 revolutions apart (and NS/status healthy): recovered
+EPISODE_CM = 50.0  # a pose this far from the truth is part of an error episode (not tracking)
 
 
 def read_windows(path: Path) -> list[dict[str, Any]]:
@@ -111,7 +112,38 @@ def pose_errors(
             "max": round(float(a.max()), 2)
         }
 
-    return {"n": int(len(p)), "position_cm": pct(pos), "heading_deg": pct(yaw)}
+    truth_at = np.column_stack([tx, ty, tyaw])
+    return {
+        "n": int(len(p)),
+        "position_cm": pct(pos),
+        "heading_deg": pct(yaw),
+        "episodes": error_episodes(p, truth_at, pos),
+    }
+
+
+def error_episodes(
+    p: np.ndarray, truth_at: np.ndarray, pos_cm: np.ndarray, limit: int = 20
+) -> list[dict[str, Any]]:
+    """Runs of consecutive poses (by stamp) more than EPISODE_CM off: when, how long, how far,
+    and at the worst pose the estimate against the truth — (−x, −y, θ + π) of the truth is
+    TurtleBot3 World's point-symmetric twin."""
+    bad = pos_cm > EPISODE_CM
+    out: list[dict[str, Any]] = []
+    i = 0
+    while i < len(bad) and len(out) < limit:
+        if not bad[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < len(bad) and bad[j + 1]:
+            j += 1
+        k = i + int(np.argmax(pos_cm[i : j + 1]))
+        out.append({"start": round(float(p[i, 1]), 2), "end": round(float(p[j, 1]), 2),
+                    "poses": j - i + 1, "max_cm": round(float(pos_cm[k]), 1),
+                    "estimate": [round(float(v), 2) for v in p[k, 2:5]],
+                    "truth": [round(float(v), 2) for v in truth_at[k]]})  # fmt: skip
+        i = j + 1
+    return out
 
 
 def ttr_summary(rec: list[dict[str, Any]]) -> dict[str, Any]:

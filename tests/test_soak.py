@@ -14,6 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import soak  # noqa: E402
 import soak_figures  # noqa: E402
+import soak_report  # noqa: E402
 
 
 @pytest.mark.slow
@@ -65,3 +66,17 @@ def test_figures_count_gaps_outside_windows_and_time_recoveries() -> None:
     poses = np.column_stack([stamps, stamps, stamps * 0.1 + 0.02, np.zeros((len(stamps), 2))])
     err = soak_figures.pose_errors(poses, truth, spans, since=0.0)
     assert err["position_cm"]["p50"] == pytest.approx(2.0, abs=0.01)
+
+
+def test_lost_revolutions_are_attributed_to_what_was_counted_meanwhile() -> None:
+    # status every 0.5 s: (t, scans received, revolutions dropped, packets missing, published)
+    times = np.arange(0.0, 40.0, 0.5)
+    dropped = np.where(times > 10.5, 4, 0)  # 4 revolutions shed during the first gap
+    missing = np.where(times > 20.5, 120, 0)  # 2 revolutions' packets never arrived: second gap
+    published = np.where(times > 30.5, 7, 5)  # 2 poses published in the third, never received
+    counts = [(float(t), 0, int(d), int(m), int(p))
+              for t, d, m, p in zip(times, dropped, missing, published, strict=True)]  # fmt: skip
+    arrivals = np.array([1.0, 2.0])  # none of the third gap's poses arrived here
+    gaps = [(10.0, 1.0), (20.0, 0.6), (30.0, 0.6), (35.0, 0.6)]  # 4 + 2 + 2 + 2 revolutions
+    by = soak_report.attribute_gaps(gaps, counts, arrivals)
+    assert by == {"shed": 4, "not_whole": 2, "not_received": 2, "uncounted": 2}
