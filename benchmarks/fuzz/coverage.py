@@ -15,23 +15,28 @@ just that input may need the inputs before it.
 
 from __future__ import annotations
 
+import importlib
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = ["fuzz_main"]
 
 
-def fuzz_main(load_targets: Callable[[], Sequence[object]]) -> None:
-    """Seed CORPUS_DIR (libFuzzer's first directory argument) with the targets' samples, then
-    fuzz. ``load_targets`` imports the targets; it runs under atheris' instrumentation."""
+def fuzz_main(module: str, *names: str) -> None:
+    """Seed CORPUS_DIR (libFuzzer's first directory argument) with the samples of the targets
+    ``names`` of ``module``'s TARGETS (all of them when none is named), then fuzz. The module
+    is imported under atheris' instrumentation."""
     import atheris
 
     with atheris.instrument_imports(include=["drivers", "firmware_sim", "fuzz"]):
-        targets = list(load_targets())
+        every = importlib.import_module(module).TARGETS
     from fuzz.runner import Target, Violation
+
+    targets = [t for t in every if not names or t.name in names]
+    if not targets:
+        raise SystemExit(f"{module} has no target {names}")
 
     workdir = Path(tempfile.mkdtemp(prefix="tb3-atheris-"))
     built: list[list[Any]] = []  # [target, harness, samples]

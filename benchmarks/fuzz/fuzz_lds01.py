@@ -11,12 +11,5 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/, for
 
 from fuzz.coverage import fuzz_main  # noqa: E402
 
-
-def _targets() -> tuple[object, ...]:
-    from fuzz.targets_serial import TARGETS
-
-    return tuple(t for t in TARGETS if t.name == "lds01")
-
-
 if __name__ == "__main__":
-    fuzz_main(_targets)
+    fuzz_main("fuzz.targets_serial", "lds01")

@@ -33,7 +33,16 @@ from typing import Any, Protocol
 
 from fuzz.mutate import Mutator, Sample
 
-__all__ = ["Harness", "InputTimeout", "Result", "Target", "Violation", "fuzz_target", "rss_mib"]
+__all__ = [
+    "Harness",
+    "InputTimeout",
+    "Result",
+    "Target",
+    "Violation",
+    "fuzz_target",
+    "plain_build",
+    "rss_mib",
+]
 
 
 class Violation(Exception):
@@ -65,6 +74,17 @@ class Target:
     build: Callable[[Path], tuple[Harness, Sequence[Sample]]]
     max_size: int = 4096
     about: str = ""
+
+
+def plain_build(
+    harness: Callable[[], Harness], samples: Callable[[], Sequence[Sample]]
+) -> Callable[[Path], tuple[Harness, Sequence[Sample]]]:
+    """A :attr:`Target.build` for a harness that needs no scratch directory."""
+
+    def build(workdir: Path) -> tuple[Harness, Sequence[Sample]]:
+        return harness(), samples()
+
+    return build
 
 
 @dataclass

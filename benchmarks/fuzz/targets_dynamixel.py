@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import random
 from collections.abc import Sequence
-from pathlib import Path
 
 from drivers.dynamixel import protocol as dxl
 from drivers.dynamixel.client import DynamixelClient, PingInfo, _Attempt
@@ -31,7 +30,7 @@ from firmware_sim.opencr_sim import OpenCRSim
 from firmware_sim.robot import SimRobot
 from firmware_sim.xl430_sim import MotorBus, WheelMotors
 from fuzz.mutate import Field, Sample
-from fuzz.runner import Target, Violation
+from fuzz.runner import Target, Violation, plain_build
 
 __all__ = ["TARGETS"]
 
@@ -76,6 +75,12 @@ def _check_buffer(decoder: PacketDecoder, who: str) -> None:
         raise Violation(f"{who}: {decoder.buffered} bytes buffered > bound {decoder.max_buffer}")
 
 
+def _decoder_errors(decoder: PacketDecoder) -> dict[str, int]:
+    """The frames a decoder discarded, by why (its garbage bytes are the mutations' own)."""
+    c = decoder.counters
+    return {k: getattr(c, k) for k in ("crc_errors", "length_errors", "header_errors", "truncated")}
+
+
 class _Clock:
     def __init__(self) -> None:
         self.t = 1_700_000_000.0
@@ -110,13 +115,9 @@ class OpenCRHarness:
                 raise Violation(f"OpenCR (ID {id}) does not answer a ping after junk: {answers}")
 
     def counted(self) -> dict[str, int]:
-        c = self.slave.stream.decoder.counters
         s = self.slave.counters
         return {
-            "crc_errors": c.crc_errors,
-            "length_errors": c.length_errors,
-            "header_errors": c.header_errors,
-            "truncated": c.truncated,
+            **_decoder_errors(self.slave.stream.decoder),
             "malformed": s.malformed,
             "unsupported": s.unsupported,
         }
@@ -167,13 +168,7 @@ class XL430Harness:
                 raise Violation(f"{len(answers)} motors answer a broadcast ping after junk")
 
     def counted(self) -> dict[str, int]:
-        c = self.stream.decoder.counters
-        return {
-            "crc_errors": c.crc_errors,
-            "length_errors": c.length_errors,
-            "header_errors": c.header_errors,
-            "truncated": c.truncated,
-        }
+        return _decoder_errors(self.stream.decoder)
 
 
 def _xl430_samples() -> list[Sample]:
@@ -288,13 +283,9 @@ class StatusHarness:
             raise Violation("the client decoder does not find a good reply after junk")
 
     def counted(self) -> dict[str, int]:
-        c = self.decoder.counters
         k = self.client.counters
         return {
-            "crc_errors": c.crc_errors,
-            "length_errors": c.length_errors,
-            "header_errors": c.header_errors,
-            "truncated": c.truncated,
+            **_decoder_errors(self.decoder),
             "bad_replies": k.bad_replies,
             "unexpected_replies": k.unexpected_replies,
         }
@@ -317,20 +308,16 @@ def _status_samples() -> list[Sample]:
     return out
 
 
-def _build_opencr(workdir: Path) -> tuple[OpenCRHarness, list[Sample]]:
-    return OpenCRHarness(), _opencr_samples()
-
-
-def _build_xl430(workdir: Path) -> tuple[XL430Harness, list[Sample]]:
-    return XL430Harness(), _xl430_samples()
-
-
-def _build_status(workdir: Path) -> tuple[StatusHarness, list[Sample]]:
-    return StatusHarness(), _status_samples()
-
-
 TARGETS = (
-    Target("dynamixel-opencr", "byte", (), _build_opencr, max_size=600),
-    Target("dynamixel-xl430", "byte", (), _build_xl430, max_size=600),
-    Target("dynamixel-status", "byte", (ProtocolError, StatusError), _build_status, max_size=600),
+    Target(
+        "dynamixel-opencr", "byte", (), plain_build(OpenCRHarness, _opencr_samples), max_size=600
+    ),
+    Target("dynamixel-xl430", "byte", (), plain_build(XL430Harness, _xl430_samples), max_size=600),
+    Target(
+        "dynamixel-status",
+        "byte",
+        (ProtocolError, StatusError),
+        plain_build(StatusHarness, _status_samples),
+        max_size=600,
+    ),
 )

@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from bridge.net import payloads, ros2
 from bridge.net.payloads import CmdVel, InitialPoseCommand, PayloadError
 from fuzz.mutate import Field, Sample
-from fuzz.runner import Target, Violation
+from fuzz.runner import Harness, Target, Violation, plain_build
 
 __all__ = ["TARGETS"]
 
@@ -147,11 +147,8 @@ def _builder(
     decode: Callable[[bytes], Any],
     check: Callable[[object], None],
     samples: Callable[[], list[Sample]],
-) -> Callable[[Path], tuple[DecoderHarness, list[Sample]]]:
-    def build(workdir: Path) -> tuple[DecoderHarness, list[Sample]]:
-        return DecoderHarness(decode, check), samples()
-
-    return build
+) -> Callable[[Path], tuple[Harness, Sequence[Sample]]]:
+    return plain_build(lambda: DecoderHarness(decode, check), samples)
 
 
 _ERRORS = (PayloadError,)

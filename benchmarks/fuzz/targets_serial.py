@@ -17,13 +17,15 @@ from __future__ import annotations
 import json
 import math
 import random
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from drivers import lds01, lds02
 from drivers.can.profile import CanCodec, CanProfile, CanProtocolError, crc8_j1850
 from fuzz.mutate import Field, Sample
-from fuzz.runner import Target, Violation
+from fuzz.runner import Target, Violation, plain_build
 
 __all__ = ["TARGETS"]
 
@@ -41,56 +43,109 @@ def _lds01_repair(data: bytes, rng: random.Random) -> bytes:
     return bytes(buf)
 
 
+@dataclass(frozen=True)
+class _Lidar:
+    """What the two lidar streams' checks need to know of their model."""
+
+    packet_size: int  # bytes of one packet (LDS-01) or frame (LDS-02)
+    packet_s: float  # sensor time from one packet to the next
+    beams: int  # readings of a whole revolution
+    max_left: int  # bytes a drained codec may still hold
+    whole: Callable[[Any], int]  # packets (or frames) of ``packet_size`` the counters took
+    held: Callable[[Any], int]  # what the assembler holds (packets or readings)
+    max_held: int
+
+
+_LDS01 = _Lidar(
+    lds01.PACKET_SIZE,
+    1 / 300,  # 60 packets a revolution at 300 rpm
+    lds01.READINGS_PER_REVOLUTION,
+    lds01.PACKET_SIZE,
+    lambda c: c.packets,
+    lambda assembler: len(assembler._packets),
+    lds01.PACKETS_PER_REVOLUTION,
+)
+# readings an assembler may hold: one second of samples (a revolution at 1 Hz or faster)
+_LDS02 = _Lidar(
+    lds02.FRAME_SIZE,
+    lds02.WIRE_TIME_S,
+    360,
+    lds02.FRAME_SIZE - 1,
+    lambda c: c.frames + c.implausible_frames,
+    lambda assembler: len(assembler._angles),
+    int(lds02.SAMPLE_RATE_HZ) + lds02.POINTS_PER_FRAME,
+)
+
+
+class _LidarStream:
+    """One codec and its assembler fed a stream in two pieces per input (a random cut), with
+    the module's checks after each input; ``name`` labels its violations."""
+
+    def __init__(
+        self, name: str, lidar: _Lidar, codec: Any, assembler: Any, rng: random.Random
+    ) -> None:
+        self.name = name
+        self.lidar = lidar
+        self.codec = codec
+        self.assembler = assembler
+        self.rng = rng  # where each input is cut in two
+        self.fed = 0
+        self.t = 1_700_000_000.0  # this stream's sensor time
+
+    def feed(self, data: bytes) -> list[Any]:
+        """The packets decoded from ``data``."""
+        codec, assembler, lidar = self.codec, self.assembler, self.lidar
+        cut = self.rng.randrange(len(data) + 1)
+        packets = []
+        for piece in (data[:cut], data[cut:]):
+            codec.feed(piece)
+            self.fed += len(piece)
+            for packet in codec:
+                packets.append(packet)
+                self.t += lidar.packet_s
+                for scan in assembler.add(packet, self.t):
+                    if len(scan.ranges) != lidar.beams:
+                        raise Violation(f"{self.name}: a scan of {len(scan.ranges)} beams")
+        c = codec.counters
+        if codec.buffered > lidar.max_left:
+            raise Violation(f"{self.name}: {codec.buffered} bytes left after draining")
+        counted = (
+            lidar.packet_size * lidar.whole(c) + c.garbage_bytes + c.overflows + codec.buffered
+        )
+        if counted != self.fed:
+            raise Violation(f"{self.name}: {self.fed} bytes fed, {counted} accounted for")
+        if lidar.held(assembler) > lidar.max_held:
+            raise Violation(f"{self.name}: the assembler holds {lidar.held(assembler)}")
+        return packets
+
+
 class LDS01Harness:
     """One stream per checksum mode, inputs dealt round robin; packets into the assembler."""
 
     def __init__(self) -> None:
-        self.codecs = [lds01.LDS01Codec(mode) for mode in ("count", "strict", "off")]
-        self.assemblers = [lds01.LDS01Assembler() for _ in self.codecs]
-        self.fed = [0, 0, 0]
-        self.t = 1_700_000_000.0
-        self.rng = random.Random(11)
+        rng = random.Random(11)
+        self.streams = [
+            _LidarStream(mode, _LDS01, lds01.LDS01Codec(mode), lds01.LDS01Assembler(), rng)
+            for mode in ("count", "strict", "off")
+        ]
         self.n = 0
         self.good = lds01.encode_packet(7, 3000, [500 + i for i in range(6)], [100] * 6)
 
     def run(self, data: bytes) -> None:
         self.n += 1
-        k = self.n % 3
-        self._feed(k, data)
+        stream = self.streams[self.n % 3]
+        stream.feed(data)
         if self.n % _RECOVERY_EVERY < 3:
-            got = self._feed(k, self.good * 3 + bytes((lds01.SYNC,)))
+            got = stream.feed(self.good * 3 + bytes((lds01.SYNC,)))
             if not any(p.encode() == self.good for p in got):
-                raise Violation(f"{self.codecs[k].checksum}: a good packet after junk is lost")
-
-    def _feed(self, k: int, data: bytes) -> list[Any]:
-        codec, assembler = self.codecs[k], self.assemblers[k]
-        cut = self.rng.randrange(len(data) + 1)
-        packets = []
-        for piece in (data[:cut], data[cut:]):
-            codec.feed(piece)
-            self.fed[k] += len(piece)
-            for packet in codec:
-                packets.append(packet)
-                self.t += 1 / 300  # 60 packets a revolution at 300 rpm
-                for scan in assembler.add(packet, self.t):
-                    if len(scan.ranges) != lds01.READINGS_PER_REVOLUTION:
-                        raise Violation(f"a scan of {len(scan.ranges)} beams")
-        c = codec.counters
-        if codec.buffered > lds01.PACKET_SIZE:
-            raise Violation(f"{codec.checksum}: {codec.buffered} bytes left after draining")
-        counted = lds01.PACKET_SIZE * c.packets + c.garbage_bytes + c.overflows + codec.buffered
-        if counted != self.fed[k]:
-            raise Violation(f"{codec.checksum}: {self.fed[k]} bytes fed, {counted} accounted for")
-        if len(assembler._packets) > lds01.PACKETS_PER_REVOLUTION:
-            raise Violation(f"the assembler holds {len(assembler._packets)} packets")
-        return packets
+                raise Violation(f"{stream.name}: a good packet after junk is lost")
 
     def counted(self) -> dict[str, int]:
         out: dict[str, int] = {}
-        for codec in self.codecs:
-            c = codec.counters
+        for stream in self.streams:
+            c = stream.codec.counters
             for kind in ("checksum_errors", "dropped_packets", "garbage_bytes", "overflows"):
-                out[f"{codec.checksum}.{kind}"] = getattr(c, kind)
+                out[f"{stream.name}.{kind}"] = getattr(c, kind)
         return out
 
 
@@ -122,54 +177,23 @@ def _lds02_repair(data: bytes, rng: random.Random) -> bytes:
     return bytes(buf)
 
 
-# readings an assembler may hold: one second of samples (a revolution at 1 Hz or faster)
-_LDS02_MAX_POINTS = int(lds02.SAMPLE_RATE_HZ) + lds02.POINTS_PER_FRAME
-
-
 class LDS02Harness:
     def __init__(self) -> None:
-        self.codec = lds02.LDS02Codec()
-        self.assembler = lds02.LDS02Assembler()
-        self.fed = 0
-        self.t = 1_700_000_000.0
-        self.rng = random.Random(13)
+        rng = random.Random(13)
+        self.stream = _LidarStream("lds02", _LDS02, lds02.LDS02Codec(), lds02.LDS02Assembler(), rng)
         self.n = 0
         self.good = lds02.encode_frame(2160, 1000, [800] * 12, [200] * 12, 1900, 1234)
 
     def run(self, data: bytes) -> None:
         self.n += 1
-        self._feed(data)
+        self.stream.feed(data)
         if self.n % _RECOVERY_EVERY == 0:
-            got = self._feed(self.good * 2)
+            got = self.stream.feed(self.good * 2)
             if not any(f.encode() == self.good for f in got):
                 raise Violation("a good frame after junk is lost")
 
-    def _feed(self, data: bytes) -> list[Any]:
-        codec, assembler = self.codec, self.assembler
-        cut = self.rng.randrange(len(data) + 1)
-        frames = []
-        for piece in (data[:cut], data[cut:]):
-            codec.feed(piece)
-            self.fed += len(piece)
-            for frame in codec:
-                frames.append(frame)
-                self.t += lds02.WIRE_TIME_S
-                for scan in assembler.add(frame, self.t):
-                    if len(scan.ranges) != 360:
-                        raise Violation(f"a scan of {len(scan.ranges)} beams")
-        c = codec.counters
-        if codec.buffered >= lds02.FRAME_SIZE:
-            raise Violation(f"{codec.buffered} bytes left after draining")
-        frames_bytes = lds02.FRAME_SIZE * (c.frames + c.implausible_frames)
-        counted = frames_bytes + c.garbage_bytes + c.overflows + codec.buffered
-        if counted != self.fed:
-            raise Violation(f"{self.fed} bytes fed, {counted} accounted for")
-        if len(assembler._angles) > _LDS02_MAX_POINTS:
-            raise Violation(f"the assembler holds {len(assembler._angles)} readings")
-        return frames
-
     def counted(self) -> dict[str, int]:
-        c = self.codec.counters
+        c = self.stream.codec.counters
         return {
             "crc_errors": c.crc_errors,
             "implausible_frames": c.implausible_frames,
@@ -338,17 +362,9 @@ def _build_can_profile(workdir: Path) -> tuple[CanProfileHarness, list[Sample]]:
     return CanProfileHarness(workdir), samples
 
 
-def _build_lds01(workdir: Path) -> tuple[LDS01Harness, list[Sample]]:
-    return LDS01Harness(), _lds01_samples()
-
-
-def _build_lds02(workdir: Path) -> tuple[LDS02Harness, list[Sample]]:
-    return LDS02Harness(), _lds02_samples()
-
-
 TARGETS = (
-    Target("lds01", "byte", (), _build_lds01, max_size=600),
-    Target("lds02", "byte", (), _build_lds02, max_size=2048),
+    Target("lds01", "byte", (), plain_build(LDS01Harness, _lds01_samples), max_size=600),
+    Target("lds02", "byte", (), plain_build(LDS02Harness, _lds02_samples), max_size=2048),
     Target("can-tb3", "byte", (CanProtocolError,), _build_can_tb3, max_size=80),
     Target("can-user", "byte", (CanProtocolError,), _build_can_user, max_size=80),
     Target("can-profile", "structured", (ValueError,), _build_can_profile),
