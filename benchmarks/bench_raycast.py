@@ -65,14 +65,15 @@ def median_time(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
     return float(np.median(times))
 
 
-def error_stats(
-    grid: OccupancyGrid, caster: RayCaster, max_range: float, rng: np.random.Generator
-) -> str:
-    p = random_poses(grid, 20_000, rng)
-    err = np.abs(
-        caster.cast(p[:, 0], p[:, 1], p[:, 2])
-        - raycast_reference(grid, p[:, 0], p[:, 1], p[:, 2], max_range)
-    )
+def error_rays(grid: OccupancyGrid, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """20 000 random rays (poses (N, 3)) and their ranges by ``raycast_reference``, once per map."""
+    p = random_poses(grid, 20_000, np.random.default_rng(1))
+    return p, raycast_reference(grid, p[:, 0], p[:, 1], p[:, 2], max_range)
+
+
+def error_stats(grid: OccupancyGrid, caster: RayCaster, rays: tuple[np.ndarray, np.ndarray]) -> str:
+    p, want = rays
+    err = np.abs(caster.cast(p[:, 0], p[:, 1], p[:, 2]) - want)
     res = grid.resolution
     return f"{100 * np.mean(err <= res):5.1f} % | {100 * np.mean(err <= 2 * res):5.1f} % | {1000 * np.median(err):6.2f}"
 
@@ -121,10 +122,15 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     grid = load_bench_map(name)
     chosen, layout = choose_ray_caster(grid, args.max_range, int(args.budget_mb * 2**20))
     extra = []
-    if chosen == "lut":  # what the pick buys and costs: auto's layout with it flipped
+    if chosen == "lut":  # what the pick and the refinement buy and cost: auto's layout without
+        if layout["refine"]:
+            label = "auto's layout without the refinement"
+            extra.append((label, "lut", {**layout, "refine": False, "cache_dir": cache}))
         flipped = not layout["pick"]
         label = f"auto's layout {'with' if flipped else 'without'} the pick"
-        extra = [(label, "lut", {**layout, "pick": flipped, "cache_dir": cache})]
+        extra.append(
+            (label, "lut", {**layout, "pick": flipped, "refine": False, "cache_dir": cache})
+        )
     free = int(grid.free_mask.sum())
     label_map = f"{name} ({grid.width}×{grid.height}, {free} free)"
     rng = np.random.default_rng(0)
@@ -155,6 +161,7 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
                 f": s={caster.subdivisions}, {caster.theta_bins} θ bins, {caster.entry_bits}-bit"
             )
             label += ", pick" if caster.pick else ""
+            label += ", refined" if caster.refine else ""
         elif method == "auto":
             label += f": {caster.method}"
         built.append((label, caster, build, cached))
@@ -162,19 +169,26 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
     # timed in turns (one call of each caster per round), so a load change on this shared
     # machine hits every method alike; the median of the rounds per caster, by the wall
     # clock and by this process's CPU time (what the cast cost, without waiting for a core)
+    rays = error_rays(grid, args.max_range)
     times: list[list[tuple[float, float]]] = [[] for _ in built]
     for _ in range(args.repeats):
         for n, (_, caster, _, _) in enumerate(built):
             t0, c0 = time.perf_counter(), time.process_time()
             caster.cast_poses(poses, angles)
             times[n].append((time.perf_counter() - t0, time.process_time() - c0))
+    for label, caster, _, _ in built:
+        if isinstance(caster, LutRayCaster) and caster.refine:
+            before = caster.rays_marched
+            caster.cast_poses(poses, angles)
+            share = (caster.rays_marched - before) / n_rays
+            print(f"  {label}: {100 * share:.1f} % of the rays marched from their start")
     for (label, caster, build, cached), ts in zip(built, times, strict=True):
         t = float(np.median([w for w, _ in ts]))
         cpu = float(np.median([c for _, c in ts]))
         rows.append(
             f"| {label_map} | {label} | {build} | {cached} | {caster.nbytes / 2**20:.1f} "
             f"| {n_rays / t / 1e6:6.2f} / {n_rays / max(cpu, 1e-9) / 1e6:6.2f} "
-            f"| {1e3 * t:8.2f} | {error_stats(grid, caster, args.max_range, np.random.default_rng(1))} |"
+            f"| {1e3 * t:8.2f} | {error_stats(grid, caster, rays)} |"
         )
         print(rows[-1], flush=True)
     return rows

@@ -392,6 +392,7 @@ def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
             "theta_bins": 1024,
             "entry_bits": 8,
             "pick": True,
+            "refine": False,  # 70 cells · π / 1024 < 1: the bin's rounding is small here
             "max_bytes": DEFAULT_MEMORY_BUDGET,
         },
     )
@@ -407,10 +408,9 @@ def test_auto_picks_by_map_size_and_budget(tb3: OccupancyGrid) -> None:
     caster = make_ray_caster(tb3, 3.5, "auto", memory_budget_bytes=2**20)
     assert isinstance(caster, MarchRayCaster)
     assert caster.describe()["method"] == "march" and caster.accuracy == 1.0
-    # a long-range lidar needs 16-bit entries (8 bits would round by more than half a cell),
-    # and its longer patterns make a building floor's build too long for any table
+    # a long-range lidar needs 16-bit entries (8 bits would round by more than half a cell);
+    # a building floor with it: tests/test_raycast_refine.py
     assert choose_ray_caster(tb3, 30.0)[1]["entry_bits"] == 16
-    assert choose_ray_caster(big, 50.0) == ("march", {})
 
 
 def test_auto_table_cache_round_trip(room: OccupancyGrid, tmp_path: Path) -> None:

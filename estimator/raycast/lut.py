@@ -5,6 +5,7 @@ The idea: docs/estimator-models.md §3.3.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -19,10 +20,11 @@ from estimator.maps import OccupancyGrid
 from estimator.raycast.base import RayCaster, sample_rays
 from estimator.raycast.pick import NEIGHBOURS, PICK_CLASSES, candidate_offsets, pick_table
 from estimator.raycast.pick_query import KERNEL_AVAILABLE, PickQuery
+from estimator.raycast.refine import REFINE_MARGIN, REFINE_VERSION, Refiner
 from estimator.raycast.sweep import free_runs, range_steps, traversal_pattern
 from estimator.raycast.traversal import ExactRayCaster
 
-__all__ = ["ACCURACY_RAYS", "LutRayCaster", "default_cache_dir", "lut_bytes"]
+__all__ = ["ACCURACY_RAYS", "REFINE_MARGIN", "LutRayCaster", "default_cache_dir", "lut_bytes"]
 
 _LUT_VERSION = 3
 ACCURACY_RAYS = 4000  # the fixed-seed sample behind every table's accuracy figure
@@ -68,14 +70,18 @@ def lut_bytes(
     bins: int,
     entry_bits: int,
     pick: bool = False,
+    refine: bool = False,
 ) -> int:
     """Memory of a table: (free cells · s² + 1) × bins entries plus its int32 sub-cell index;
-    with ``pick``, the pick table (pick.py), the cells' row index and the slide table too."""
+    with ``pick``, the pick table (pick.py), the cells' row index and the slide table too;
+    with ``refine``, the blocked mask and the float32 safe radii marching needs."""
     hp, wp = grid_shape[0] + 2, grid_shape[1] + 2
     s = subdivisions
     size = (free_cells * s * s + 1) * bins * (entry_bits // 8) + hp * wp * s * s * 4
     if pick:
         size += 256 * PICK_CLASSES**2 * bins + hp * wp * 8 + bins * len(NEIGHBOURS) * s * s * 8
+    if refine:
+        size += hp * wp * 5
     return size
 
 
@@ -97,6 +103,12 @@ class LutRayCaster(RayCaster):
     ``accuracy``: the share of ACCURACY_RAYS fixed-seed rays (random points of free cells,
     uniform headings) within one cell of the exact traversal, measured at build and cached
     with the table.
+
+    ``refine`` (needs ``pick`` and numba): each ray reads the two θ bins around its heading
+    and is marched exactly from REFINE_MARGIN cells before the nearer of their ranges
+    (refine.py); ``rays_marched`` counts the rays marched from their start instead. It
+    removes most of the θ bin's error, which grows with the range (a 50 m lidar's table has
+    few bins).
     """
 
     method = "lut"
@@ -112,10 +124,13 @@ class LutRayCaster(RayCaster):
         max_bytes: int = 64 * 2**20,
         entry_bits: int | None = 16,
         pick: bool = False,
+        refine: bool = False,
         cache_dir: Path | str | None = None,
         use_cache: bool = True,
     ):
         super().__init__(grid, max_range, unknown_is_obstacle=unknown_is_obstacle)
+        if refine and not (pick and KERNEL_AVAILABLE):
+            raise ValueError("refine needs pick=True and numba (the compiled kernels)")
         if theta_bins < 4 or theta_bins & (theta_bins - 1):
             raise ValueError(f"theta_bins must be a power of two ≥ 4, got {theta_bins}")
         bits = entry_bits_for(grid, self.max_range) if entry_bits is None else entry_bits
@@ -123,7 +138,7 @@ class LutRayCaster(RayCaster):
             raise ValueError(f"entry_bits must be 8 or 16, got {entry_bits}")
         rows, cols = np.nonzero(~self._blocked[1:-1, 1:-1])
         k = rows.size
-        size = lambda sub, bins: lut_bytes(k, grid.data.shape, sub, bins, bits, pick)  # noqa: E731
+        size = lambda sub, bins: lut_bytes(k, grid.data.shape, sub, bins, bits, pick, refine)  # noqa: E731
         if subdivisions is None:
             subdivisions = 2 if size(2, theta_bins) <= max_bytes else 1
         if subdivisions < 1:
@@ -135,6 +150,7 @@ class LutRayCaster(RayCaster):
         self.subdivisions = s
         self.entry_bits = bits
         self.pick = pick
+        self.refine = refine
         self._dtype = np.uint8 if bits == 8 else np.uint16
         self._rows, self._cols = rows, cols
         # Sub-cells of the free cells in row-major order of (cell, sub-row, sub-column).
@@ -154,6 +170,16 @@ class LutRayCaster(RayCaster):
         t0 = time.perf_counter()
         if pick:
             self._setup_pick(rows, cols, cache_dir if use_cache else None, use_cache)
+        self._refiner: Refiner | None = None
+        if refine:
+            self._refiner = Refiner(
+                self._blocked,
+                grid.resolution,
+                self.max_range,
+                theta_bins,
+                Path(cache_dir) if cache_dir is not None else default_cache_dir(),
+                use_cache,
+            )
         self.cache_path: Path | None = None
         self.from_cache = False
         self._table, self.accuracy = self._load_or_build(cache_dir, use_cache)
@@ -162,6 +188,13 @@ class LutRayCaster(RayCaster):
         self.nbytes = int(self._table.nbytes + index.nbytes)
         if pick:
             self.nbytes += self._pick_nbytes
+        if self._refiner is not None:
+            self.nbytes += self._refiner.nbytes
+
+    @property
+    def rays_marched(self) -> int:
+        """Refined rays marched from their start: blocked where the march would start."""
+        return self._refiner.rays_marched if self._refiner is not None else 0
 
     def parameters(self) -> dict[str, Any]:
         return {
@@ -170,6 +203,7 @@ class LutRayCaster(RayCaster):
             "theta_bins": self.theta_bins,
             "entry_bits": self.entry_bits,
             "pick": self.pick,
+            "refine": self.refine,
         }
 
     def _cache_file(self, cache_dir: Path | str | None) -> Path:
@@ -180,17 +214,24 @@ class LutRayCaster(RayCaster):
         )
         return d / name
 
+    def _accuracy_file(self, path: Path) -> Path:
+        """The accuracy figure beside a cached table: NAME.json, NAME-f3.json when refined
+        (f: refine.py's REFINE_VERSION)."""
+        tag = f"-f{REFINE_VERSION}" if self.refine else ""
+        return path.with_name(path.stem + tag + ".json")
+
     def _load_or_build(self, cache_dir: Any, use_cache: bool) -> tuple[np.ndarray, float]:
         shape = (self._sub_u.size + 1, self.theta_bins)
         path = self._cache_file(cache_dir) if use_cache else None
         if path is not None and path.is_file():
             try:
                 table = np.load(path, allow_pickle=False)
-                accuracy = float(json.loads(path.with_suffix(".json").read_text())["accuracy"])
-                if table.shape == shape and table.dtype == self._dtype and 0 <= accuracy <= 1:
+                # the unrefined figure is written with the table: no .json, no trusted table
+                json.loads(path.with_suffix(".json").read_text())["accuracy"]
+                if table.shape == shape and table.dtype == self._dtype:
                     self.cache_path = path
                     self.from_cache = True
-                    return table, accuracy
+                    return table, self._cached_accuracy(path, table)
             except (OSError, ValueError, KeyError, TypeError, EOFError):
                 pass  # a corrupt, foreign or half-written cache entry is rebuilt and replaced
         table = self._build()
@@ -199,6 +240,21 @@ class LutRayCaster(RayCaster):
         if path is not None:
             self._save(path, table, accuracy)
         return table, accuracy
+
+    def _cached_accuracy(self, path: Path, table: np.ndarray) -> float:
+        """This query's figure for a cached table; measured and added when not there yet."""
+        try:
+            accuracy = float(json.loads(self._accuracy_file(path).read_text())["accuracy"])
+            if 0 <= accuracy <= 1:
+                return accuracy
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # measured below
+        self._use_table(table)
+        accuracy = self._measure_accuracy()
+        info = json.dumps({"accuracy": accuracy, "parameters": self.parameters()}).encode()
+        with contextlib.suppress(OSError):  # else measured again next time
+            _write_atomic(self._accuracy_file(path), lambda fh: fh.write(info))
+        return accuracy
 
     def _use_table(self, table: np.ndarray) -> None:
         self._table = table
@@ -216,6 +272,8 @@ class LutRayCaster(RayCaster):
                 self.max_range,
             )
             self._query.warm_up()
+            if self._refiner is not None:
+                self._refiner.warm_up(self._query)
 
     def _build(self) -> np.ndarray:
         """T[sub-cell, bin] for every free sub-cell centre and bin heading, one sweep per pair."""
@@ -268,7 +326,11 @@ class LutRayCaster(RayCaster):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             # the figure first: a table without its .json is rebuilt, never trusted
-            _write_atomic(path.with_suffix(".json"), lambda fh: fh.write(json.dumps(info).encode()))
+            _write_atomic(self._accuracy_file(path), lambda fh: fh.write(json.dumps(info).encode()))
+            if self.refine:  # the table's own marker (the unrefined figure, measured later)
+                marker = json.dumps({"accuracy": -1.0, "parameters": {}}).encode()
+                if not path.with_suffix(".json").is_file():
+                    _write_atomic(path.with_suffix(".json"), lambda fh: fh.write(marker))
             _write_atomic(path, lambda fh: np.save(fh, table, allow_pickle=False))
             self.cache_path = path
         except OSError:
@@ -294,7 +356,13 @@ class LutRayCaster(RayCaster):
         ov = np.where(blocked, 0.0, (sv - fj - 0.5) * sub)
         return row, ou, ov
 
+    def _refine(self, *args: Any) -> np.ndarray:
+        assert self._refiner is not None
+        return self._refiner(self._query, *args)
+
     def _cast_grid(self, u: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        if self.refine:
+            return self._refine(u, v, phi, np.zeros(1))[:, 0]
         if self.pick:
             if KERNEL_AVAILABLE:
                 return self._query.compiled(u, v, phi, np.zeros(1))[:, 0]
@@ -334,6 +402,8 @@ class LutRayCaster(RayCaster):
             return z
         u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
         phi = poses[:, 2] - self.grid.origin[2]
+        if self.refine:
+            return self._refine(u + 1.0, v + 1.0, phi, angles, scale, offset).astype(np.float32)
         return self._query(u + 1.0, v + 1.0, phi, angles, scale, offset)
 
     def sum_table_poses(
@@ -357,10 +427,14 @@ class LutRayCaster(RayCaster):
             return table.take(j).sum(axis=1, dtype=np.float64)
         u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
         phi = poses[:, 2] - self.grid.origin[2]
+        if self.refine:
+            return self._refine(u + 1.0, v + 1.0, phi, angles, scale, offset, (table, offsets))
         return self._query.log_sum(u + 1.0, v + 1.0, phi, angles, scale, offset, table, offsets)
 
     def _cast_poses_block(self, poses: np.ndarray, angles: np.ndarray) -> np.ndarray:
         u, v = self.grid.world_to_grid(poses[:, 0], poses[:, 1])
+        if self.refine:
+            return self._refine(u + 1.0, v + 1.0, poses[:, 2] - self.grid.origin[2], angles)
         if self.pick:
             phi = poses[:, 2] - self.grid.origin[2]
             if KERNEL_AVAILABLE:
