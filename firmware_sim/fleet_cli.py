@@ -14,6 +14,7 @@ from drivers.tb3_models import MODELS
 from firmware_sim.emulator import EmulatorConfig
 from firmware_sim.fleet import FleetConfig
 from firmware_sim.robot import Pose2D
+from tb3_common.arguments import robot_count
 
 __all__ = ["add_arguments", "check_arguments", "fleet_config_from_args", "wanted"]
 
@@ -23,18 +24,6 @@ _SINGLE_ONLY = {
     "motors_link": "--motors-link",
     "lidar_link": "--lidar-link",
 }
-
-
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a whole number of robots, got {text!r}"
-        ) from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"a fleet needs at least one robot, got {n}")
-    return n
 
 
 def _names(text: str) -> list[str]:
@@ -77,7 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="emulate a fleet: DIR/<name>/opencr and DIR/<name>/lidar per robot (+ motors with "
         "--motors; --can per robot); replaces --opencr-link/--motors-link/--lidar-link",
     )
-    g.add_argument("--robots", type=_count, metavar="N", help="number of robots (default: 1)")
+    g.add_argument(
+        "--robots", type=robot_count(), metavar="N", help="number of robots (default: 1)"
+    )
     g.add_argument(
         "--robot-names",
         type=_names,

@@ -4,6 +4,7 @@
   the emulator and the bridge all use.
 - :mod:`tb3_common.zenoh_shared`: the Zenoh session configuration from flags and the
   ``NS/sim/ground_truth`` payload, spoken alike by ``python -m firmware_sim`` and ``tb3-bridge``.
+- :mod:`tb3_common.arguments`: command-line value types both commands parse alike (``--robots``).
 
 It sits below every other package (docs/architecture.md): it imports none of them, and each
 of them may import it. firmware_sim may not import the bridge, so what the two processes must

@@ -1,7 +1,7 @@
 """The flags of ``tb3-bridge router``, ``tb3-bridge fleet`` and ``sim --robots`` (bridge/cli.py's
 command table names these functions), as tables of rows (bridge/flags.py). Like
-bridge/cli_options.py, this module imports nothing but argparse and bridge.config:
-``tb3-bridge --help`` builds every parser.
+bridge/cli_options.py, this module imports nothing but argparse, bridge.config and
+tb3_common.arguments: ``tb3-bridge --help`` builds every parser.
 
 ``--robots``, ``--namespace-pattern``, ``--listen``, ``--echo`` and ``--period`` are the
 commands' own flags (they stay in the parsed namespace); the Zenoh flags are the shared group.
@@ -13,6 +13,7 @@ import argparse
 
 from bridge.cli_options import config_options, sim_arguments, zenoh_options
 from bridge.flags import ENDPOINTS, ON_OFF, SECONDS, Flag, add_flags, path, value
+from tb3_common.arguments import robot_count
 
 __all__ = [
     "DEFAULT_ROUTER_LISTEN",
@@ -25,18 +26,6 @@ __all__ = [
 DEFAULT_ROUTER_LISTEN = "tcp/0.0.0.0:7447"  # Zenoh's registered port
 DEFAULT_PATTERN = "tb3_{i}"
 MAX_SIM_ROBOTS = 64
-
-
-def _robot_count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a whole number of robots, got {text!r}"
-        ) from None
-    if not 1 <= n <= MAX_SIM_ROBOTS:
-        raise argparse.ArgumentTypeError(f"--robots must be 1..{MAX_SIM_ROBOTS}, got {n}")
-    return n
 
 
 def namespaces(pattern: str, count: int) -> list[str]:
@@ -63,7 +52,7 @@ def namespaces(pattern: str, count: int) -> list[str]:
 def fleet_sim_arguments(p: argparse.ArgumentParser) -> None:
     """``sim``'s flags and the fleet's: N robots in one world, one bridge stack each."""
     add_flags(p, "fleet (docs/fleet.md)", [
-        Flag("--robots", value("N", _robot_count), None,
+        Flag("--robots", value("N", robot_count(MAX_SIM_ROBOTS)), None,
              "emulate N robots in one world, each with its own bridge stack under its own "
              "namespace (default: one robot under --namespace)"),
         Flag("--namespace-pattern", value("PATTERN"), None,
