@@ -5,7 +5,8 @@ This module imports nothing but argparse and bridge.config: the command line bui
 command's parser before it knows which one runs, and ``tb3-bridge --help`` must start without
 numpy, rosbags or the estimator. ``replay``'s flags land in the typed configuration
 (``replay.*``, also settable in a ``--config`` TOML file's ``[replay]`` section); the other
-tools' flags stay in the parsed namespace their ``main`` reads. Each group is a table of rows
+tools' flags stay in the parsed namespace their ``main`` reads, as replay's parameter-study
+flags (``--seeds``, ``--vary``, ``--jobs``, ``--relations``: bridge/offline/replay_jobs.py) do. Each group is a table of rows
 (bridge/flags.py).
 """
 
@@ -24,6 +25,7 @@ __all__ = [
     "log_options",
     "map_from_log_arguments",
     "replay_options",
+    "study_options",
 ]
 
 D = BridgeConfig().replay  # replay's defaults, written once in bridge/config.py
@@ -70,8 +72,8 @@ def replay_options(p: argparse.ArgumentParser) -> None:
         Flag("--max-range", value("M", float), "replay.max_range",
              "z_max of the beam model (default: the scan's range_max)"),
         Flag("--ray-caster", choice(RAY_CASTERS), "replay.ray_caster",
-             "auto: lookup table on TurtleBot3-sized maps, distance-transform marching on big "
-             f"ones (default: {D.ray_caster})"),
+             "auto: the lookup table whose layout fits the map and 256 MiB (refined on long "
+             f"ranges), marching when none does (default: {D.ray_caster})"),
         Flag("--start", SECONDS, "replay.start",
              f"skip the first S s of the log (default: {D.start:g})"),
         Flag("--duration", SECONDS, "replay.duration",
@@ -79,6 +81,24 @@ def replay_options(p: argparse.ArgumentParser) -> None:
         Flag("--no-map-check", {"action": "store_const", "const": False}, "replay.map_check",
              "start even when the first scan does not fit the map at --initial-pose"),
         Flag("--quiet", SWITCH, "replay.quiet", "no progress bar"),
+    ])  # fmt: skip
+    study_options(p)
+
+
+def study_options(p: argparse.ArgumentParser) -> None:
+    """replay's parameter study (bridge/offline/replay_jobs.py): several replays in parallel;
+    plain destinations (``study_*``), read from the namespace, not [replay] entries."""
+    add_flags(p, "parameter study: a replay per seed and per --vary combination", [
+        Flag("--seeds", value("LIST"), "study_seeds",
+             "seeds to replay, e.g. 0-4 or 0,3,7-9 (default: --seed)"),
+        Flag("--vary", value("KEY=V1,V2"), "study_vary",
+             "replay with each value (repeatable: every combination); KEY: particles, beams, "
+             "mcl.NAME or beam_model.NAME", {"action": "append"}),
+        Flag("--jobs", COUNT, "study_jobs",
+             "replays at a time, each in its own process; one table of all at the end "
+             "(default 1)"),
+        Flag("--relations", path("FILE"), "study_relations",
+             "each job's relation errors in the table (as tb3-bridge eval --relations)"),
     ])  # fmt: skip
 
 

@@ -55,6 +55,7 @@ __all__ = [
     "build_localizer",
     "check_initial_pose",
     "replay_log",
+    "replay_max_range",
     "scan_fit",
 ]
 
@@ -261,6 +262,16 @@ def _window(log: RobotLog, opts: ReplayOptions) -> list[int]:
     return [i for i in chosen if lo <= log.scans[i].stamp <= hi]
 
 
+def replay_max_range(log: RobotLog, opts: ReplayOptions) -> float:
+    """The range_max a replay gives the beam model: --max-range, else its first scan's."""
+    chosen = _window(log, opts)
+    first = log.scans[chosen[0]] if chosen else log.scans[0]
+    max_range = float(opts.max_range or first.range_max)
+    if not (math.isfinite(max_range) and max_range > 0):
+        raise ReplayError(f"the scans' range_max is {max_range}: give --max-range")
+    return max_range
+
+
 def _scan_odom_index(log: RobotLog, t: float) -> int | None:
     stamps = log.scan_odom_stamps
     assert stamps is not None
@@ -304,9 +315,7 @@ def replay_log(
         )
     first = log.scans[chosen[0]]
     laser_pose = opts.laser_pose or log.laser_pose or (0.0, 0.0, 0.0)
-    max_range = float(opts.max_range or first.range_max)
-    if not (math.isfinite(max_range) and max_range > 0):
-        raise ReplayError(f"the scans' range_max is {max_range}: give --max-range")
+    max_range = replay_max_range(log, opts)
     loc = build_localizer(
         grid,
         max_range=max_range,

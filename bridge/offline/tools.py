@@ -32,6 +32,7 @@ from bridge.offline.replay import (
     ReplayResult,
     replay_log,
 )
+from bridge.offline.replay_jobs import StudyArgs, run_study
 from bridge.view.replay_view import replay_views
 from estimator.evaluation import (
     absolute_trajectory_error,
@@ -83,13 +84,14 @@ def load_map_or_fail(path: Path | None) -> OccupancyGrid:
 # -- replay ----------------------------------------------------------------------------------
 def run_replay(args: argparse.Namespace, config: BridgeConfig) -> int:
     try:
-        return _replay(config)
+        return _replay(config, args)
     except (CommandError, ReplayError, OSError) as exc:
         return report_error("replay", exc)
 
 
-def _replay(config: BridgeConfig) -> int:
+def _replay(config: BridgeConfig, args: argparse.Namespace | None = None) -> int:
     r = config.replay
+    study = StudyArgs.from_namespace(args, r.out)
     if r.log is None:
         raise CommandError("give the LOG to replay")
     if r.out_bag is not None and r.out_bag.exists():
@@ -128,6 +130,11 @@ def _replay(config: BridgeConfig) -> int:
         f"map: {grid.source or config.estimator.map} {grid.width}×{grid.height} @ {grid.resolution:g} m; "
         f"initial pose {'global' if initial == 'global' else ','.join(f'{v:g}' for v in initial)}"
     )
+    if study.wanted:  # several replays: --seeds, --vary, --jobs (bridge/offline/replay_jobs.py)
+        shown = (config.view.web, config.view.foxglove)
+        if r.out_bag is not None or any(v not in (None, "off") for v in shown):
+            raise CommandError("--out-bag and the live views are for one replay, not a study")
+        return run_study(log, grid, opts, study, quiet=r.quiet)
     progress = None if r.quiet else Progress()
     # --view on a terminal: the page stays up after the last scan until Ctrl-C
     views = replay_views(
