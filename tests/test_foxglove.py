@@ -11,8 +11,6 @@ import asyncio
 import json
 import math
 import os
-import socket
-import subprocess
 import sys
 import time
 from types import SimpleNamespace
@@ -28,27 +26,12 @@ from bridge.config import ViewSettings  # noqa: E402
 from bridge.net import payloads  # noqa: E402
 from bridge.view.feed import Feed  # noqa: E402
 from bridge.view.foxglove import TOPICS  # noqa: E402
-from bridge.view.hub import ViewHub  # noqa: E402
-from estimator.maps import builtin_map_path, load_map  # noqa: E402
+from tests.bridge_helpers import free_port  # noqa: E402
 from tests.foxglove_client import collect  # noqa: E402
+from tests.procs import Proc  # noqa: E402
+from tests.view_helpers import standalone_view  # noqa: E402
 
 LIVE_TOPICS = {"/scan", "/amcl_pose", "/particlecloud", "/tf", "/ground_truth", "/status", "/map"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class NoCommands:
-    def initialpose(self, ns: str, doc: dict[str, Any]) -> None:
-        raise ValueError("no commands in this test")
-
-    cmd_vel = control = initialpose  # type: ignore[assignment]
-
-    def state(self) -> None:
-        return None
 
 
 def _feed_bridge_payloads(feed: Feed, stop: float) -> None:
@@ -74,23 +57,14 @@ def _feed_bridge_payloads(feed: Feed, stop: float) -> None:
 
 def test_every_channel_decodes_with_its_advertised_schema() -> None:
     port = free_port()
-    hub = ViewHub(
-        ViewSettings(web="off", foxglove=f"127.0.0.1:{port}"),
-        mode="sim",
-        grid=load_map(builtin_map_path("turtlebot3_world")),
-        attach=lambda feed, loop: NoCommands(),
-        web_default=None,
-    )
-    lines = hub.start()
-    try:
+    settings = ViewSettings(web="off", foxglove=f"127.0.0.1:{port}")
+    with standalone_view(settings, mode="sim") as (hub, lines):
         assert any(f"ws://127.0.0.1:{port}" in line for line in lines)
         assert hub.feed is not None
         hub.call(_feed_bridge_payloads, hub.feed, time.monotonic() + 20)
         got = asyncio.run(
             collect(f"ws://127.0.0.1:{port}", dict.fromkeys(LIVE_TOPICS, 1), timeout=20)
         )
-    finally:
-        hub.stop()
     schemas = {ch["topic"]: ch["schemaName"] for ch in got.channels.values()}
     assert schemas["/scan"] == "foxglove.LaserScan"
     assert schemas["/map"] == "foxglove.Grid"
@@ -124,36 +98,18 @@ def test_every_channel_decodes_with_its_advertised_schema() -> None:
     assert set(TOPICS.values()) == LIVE_TOPICS | {"/tf"}
 
 
-def _wait_line(proc: subprocess.Popen[str], needle: str, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    assert proc.stdout is not None
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if needle in line:
-            return line
-        if not line and proc.poll() is not None:
-            break
-    raise AssertionError(f"{needle!r} not printed by the sim")
-
-
 @pytest.mark.timeout(120)
 def test_sim_serves_foxglove_with_the_recordings_topics(tmp_path: Any) -> None:
     port = free_port()
     env = {**os.environ, "TMPDIR": str(tmp_path)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "sim", "--view", "off",
-         "--foxglove", f"127.0.0.1:{port}", "--zenoh-multicast", "off", "--duration", "60"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-    )  # fmt: skip
-    try:
-        _wait_line(proc, f"ws://127.0.0.1:{port}", 30)
+    argv = [sys.executable, "-m", "bridge.cli", "sim", "--view", "off",
+            "--foxglove", f"127.0.0.1:{port}", "--zenoh-multicast", "off", "--duration", "60"]  # fmt: skip
+    with Proc(argv, env=env) as sim:
+        sim.wait_line(f"ws://127.0.0.1:{port}", 30)
         wanted = dict.fromkeys(LIVE_TOPICS, 3) | {"/map": 1}  # the map: once, to who subscribes
         started = time.monotonic()
         got = asyncio.run(collect(f"ws://127.0.0.1:{port}", wanted, timeout=60))
         print(f"all topics after {time.monotonic() - started:.1f} s")
-    finally:
-        proc.terminate()
-        proc.wait(20)
     est = got.by_topic["/amcl_pose"][-1][1].pose.position
     truth = got.by_topic["/ground_truth"][-1][1].pose.position
     assert math.hypot(est.x - truth.x, est.y - truth.y) < 0.5  # the sim localizes

@@ -21,6 +21,7 @@ from estimator.maps import builtin_map_path, load_map
 from tests.bridge_helpers import free_port
 from tests.procs import Proc
 from tests.view_browser import browser_page, wait_js
+from tests.view_helpers import standalone_view
 
 FREE_RGB = (250, 250, 247)  # bridge/view/mapimage.py's free-cell colour
 
@@ -185,16 +186,6 @@ def test_without_teleop_the_page_says_so_and_the_bridge_refuses_cmd_vel(tmp_path
         assert _moved(page.evaluate("tb3view.robots.tb3.pose"), _truth(page)) < 0.3
 
 
-class _NoCommands:
-    def initialpose(self, ns: str, doc: dict[str, Any]) -> None:
-        raise ValueError("not in this test")
-
-    cmd_vel = control = initialpose  # type: ignore[assignment]
-
-    def state(self) -> None:
-        return None
-
-
 def _odometry_only_poses(feed: Any, stop: float) -> None:
     """A bridge whose lidar is down: poses keep coming (from odometry), no scan."""
     import asyncio
@@ -216,18 +207,9 @@ def _odometry_only_poses(feed: Any, stop: float) -> None:
 @pytest.mark.timeout(60)
 def test_lidar_down_shows_the_odometry_only_pose(tmp_path: Path) -> None:
     from bridge.config import ViewSettings
-    from bridge.view.hub import ViewHub
 
     port = free_port()
-    hub = ViewHub(
-        ViewSettings(web=f"127.0.0.1:{port}"),
-        mode="run",
-        grid=load_map(builtin_map_path("turtlebot3_world")),
-        attach=lambda feed, loop: _NoCommands(),
-        web_default=None,
-    )
-    hub.start()
-    try:
+    with standalone_view(ViewSettings(web=f"127.0.0.1:{port}")) as (hub, _):
         hub.call(_odometry_only_poses, hub.feed, time.monotonic() + 30)
         with browser_page(tmp_path / "profile") as page:
             page.goto(f"http://127.0.0.1:{port}/")
@@ -239,5 +221,3 @@ def test_lidar_down_shows_the_odometry_only_pose(tmp_path: Path) -> None:
             assert "odometry" in page.inner_text("#banner")
             assert "odometry only" in page.inner_text("#source")
             assert "DOWN" in page.inner_text("#devices") and "gone" in page.inner_text("#devices")
-    finally:
-        hub.stop()

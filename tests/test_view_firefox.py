@@ -12,10 +12,8 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
-import math
 import os
 import shutil
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -25,32 +23,16 @@ import pytest
 
 from bridge.config import ViewSettings
 from bridge.net import payloads
-from bridge.view.hub import ViewHub
-from estimator.maps import builtin_map_path, load_map
-from tests.bridge_helpers import free_port
+from tests.bridge_helpers import FakeScan, free_port
+from tests.procs import Proc
+from tests.view_helpers import standalone_view
 
 FIREFOX = shutil.which("firefox-esr") or shutil.which("firefox")
 
 
-class _NoCommands:
-    def initialpose(self, ns: str, doc: dict[str, Any]) -> None:
-        raise ValueError("not in this test")
-
-    cmd_vel = control = initialpose  # type: ignore[assignment]
-
-    def state(self) -> None:
-        return None
-
-
 def _bridge_payloads(feed: Any, stop: float) -> None:
     t = time.time()
-    scan = type("Scan", (), {})()
-    for k, v in dict(
-        stamp=t, frame_id="base_scan", angle_min=0.0, angle_increment=math.radians(1),
-        time_increment=1e-3, scan_time=0.2, range_min=0.12, range_max=3.5,
-        ranges=np.full(360, 1.0), intensities=np.zeros(360),
-    ).items():  # fmt: skip
-        setattr(scan, k, v)
+    scan = FakeScan(stamp=t, ranges=np.full(360, 1.0), intensities=np.zeros(360))
     feed.robot("tb3", True)
     feed.push("tb3", "scan", payloads.encode_scan(scan))
     feed.push("tb3", "pose", payloads.encode_pose(t, -2.0, -0.5, 0.3, np.eye(6).ravel() * 0.01, 1))
@@ -119,34 +101,16 @@ async def _drive(bidi_port: int, url: str, shot: Path) -> str:
 @pytest.mark.timeout(90)
 def test_the_page_works_in_firefox(tmp_path: Path) -> None:
     port, bidi_port = free_port(), free_port()
-    hub = ViewHub(
-        ViewSettings(web=f"127.0.0.1:{port}"),
-        mode="run",
-        grid=load_map(builtin_map_path("turtlebot3_world")),
-        attach=lambda feed, loop: _NoCommands(),
-        web_default=None,
-    )
-    hub.start()
     assert FIREFOX is not None
-    firefox = subprocess.Popen(
-        [FIREFOX, "--headless", "--no-remote", "--profile", str(tmp_path / "profile"),
-         f"--remote-debugging-port={bidi_port}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env={**os.environ, "HOME": str(tmp_path), "MOZ_CRASHREPORTER_DISABLE": "1"},
-    )  # fmt: skip
-    try:
+    argv = [FIREFOX, "--headless", "--no-remote", "--profile", str(tmp_path / "profile"),
+            f"--remote-debugging-port={bidi_port}", "about:blank"]  # fmt: skip
+    env = {**os.environ, "HOME": str(tmp_path), "MOZ_CRASHREPORTER_DISABLE": "1"}
+    settings = ViewSettings(web=f"127.0.0.1:{port}")
+    with standalone_view(settings) as (hub, _), Proc(argv, env=env):
         (tmp_path / "profile").mkdir(exist_ok=True)
         hub.call(_bridge_payloads, hub.feed, time.monotonic() + 60)
         shot = tmp_path / "view-firefox.png"
         state = json.loads(asyncio.run(_drive(bidi_port, f"http://127.0.0.1:{port}/", shot)))
-    finally:
-        firefox.terminate()
-        try:
-            firefox.wait(15)
-        except subprocess.TimeoutExpired:
-            firefox.kill()
-            firefox.wait(5)
-        hub.stop()
     assert state["c"] and state["map"]
     assert state["m"]["tb3"]["wx"] == pytest.approx(-2.0) and state["m"]["tb3"][
         "yaw"
