@@ -14,7 +14,7 @@ of its recipe): û1 = u1 + ε1, û2 = u2 + ε2 with ε1 ~ N(0, α1|u1| + α2|u2|
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -70,49 +70,31 @@ def simple_car_v3(state: np.ndarray, u: Sequence[Any], dt: float, length: float)
     return out
 
 
-def sample_simple_car_v1(
-    u: tuple[float, float],
-    state: np.ndarray,
-    dt: float,
-    length: float,
-    alphas: Sequence[float] | np.ndarray,
-    rng: np.random.Generator,
-    *,
-    noise: NoiseForm = "variance",
-) -> np.ndarray:
-    """Version 1 with noisy (v̂, φ̂). state: (M, 3). rng draws a (2, M) block. Returns (M, 3)."""
-    return simple_car_v1(
-        state, _noisy_action(u, np.shape(state)[0], alphas, rng, noise), dt, length
-    )
+def _with_action_noise(model: Callable[..., np.ndarray], doc: str) -> Callable[..., np.ndarray]:
+    """``model`` driven by a noisy action: rng draws one (2, M) block (rows ε1, ε2)."""
+
+    def sample(
+        u: tuple[float, float],
+        state: np.ndarray,
+        dt: float,
+        length: float,
+        alphas: Sequence[float] | np.ndarray,
+        rng: np.random.Generator,
+        *,
+        noise: NoiseForm = "variance",
+    ) -> np.ndarray:
+        return model(state, _noisy_action(u, np.shape(state)[0], alphas, rng, noise), dt, length)
+
+    sample.__doc__ = doc
+    return sample
 
 
-def sample_simple_car_v2(
-    u: tuple[float, float],
-    state: np.ndarray,
-    dt: float,
-    length: float,
-    alphas: Sequence[float] | np.ndarray,
-    rng: np.random.Generator,
-    *,
-    noise: NoiseForm = "variance",
-) -> np.ndarray:
-    """Version 2 with noisy (v̂, ω̂). state: (M, 4). Returns (M, 4)."""
-    return simple_car_v2(
-        state, _noisy_action(u, np.shape(state)[0], alphas, rng, noise), dt, length
-    )
-
-
-def sample_simple_car_v3(
-    u: tuple[float, float],
-    state: np.ndarray,
-    dt: float,
-    length: float,
-    alphas: Sequence[float] | np.ndarray,
-    rng: np.random.Generator,
-    *,
-    noise: NoiseForm = "variance",
-) -> np.ndarray:
-    """Version 3 with noisy (â, ω̂). state: (M, 5). Returns (M, 5)."""
-    return simple_car_v3(
-        state, _noisy_action(u, np.shape(state)[0], alphas, rng, noise), dt, length
-    )
+sample_simple_car_v1 = _with_action_noise(
+    simple_car_v1, "Version 1 with noisy (v̂, φ̂). state: (M, 3). Returns (M, 3)."
+)
+sample_simple_car_v2 = _with_action_noise(
+    simple_car_v2, "Version 2 with noisy (v̂, ω̂). state: (M, 4). Returns (M, 4)."
+)
+sample_simple_car_v3 = _with_action_noise(
+    simple_car_v3, "Version 3 with noisy (â, ω̂). state: (M, 5). Returns (M, 5)."
+)
