@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from firmware_sim.grid_world import as_rays
+from firmware_sim import lidar_kernels as kernels
+from firmware_sim.grid_world import as_rays, rays_f64, times_f64
 from firmware_sim.robot import Pose2D, SimRobot
 
 __all__ = ["FOOTPRINTS", "POSE_SLOT_S", "FleetView", "FleetWorld", "Footprint", "RobotBody"]
@@ -31,6 +32,7 @@ __all__ = ["FOOTPRINTS", "POSE_SLOT_S", "FleetView", "FleetWorld", "Footprint", 
 # ≤ 6 mrad of turn (≤ 0.8 mm at a Burger's corner), below the lidars' 1 mm resolution.
 POSE_SLOT_S = 0.002
 _KEPT_SLOTS = 128  # 256 ms of boxes: every lidar's packets, even after a late timer
+_NO_SLOTS = np.zeros(0, dtype=np.int64)  # each ray's row of the box table: its slot − first
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,9 +122,60 @@ class FleetWorld:
         exclude: int | None = None,
     ) -> np.ndarray:
         """(N,) distance to the first hit; bodies count only when ``t`` is given (the static
-        world's rule for moving things), robot ``exclude`` not at all."""
+        world's rule for moving things), robot ``exclude`` not at all. The boxes are cast by
+        the compiled kernel (firmware_sim/lidar_kernels.py)."""
+        x, y, a = rays_f64(ox, oy, angles)
+        out = np.array(self.base.raycast(x, y, a, max_range, t), dtype=np.float64)
+        others = self._others(exclude)
+        if t is None or len(others) == 0:
+            return out
+        times = times_f64(t, x.shape[0])
+        stamps = times.tolist()
+        first = math.floor(min(stamps) / POSE_SLOT_S)
+        last = math.floor(max(stamps) / POSE_SLOT_S)
+        if last - first < 16:  # an LDS-01 packet spans 1 to 3 slots, an LDS-02 frame 3 or 4
+            # the kernel takes ray i's row as its slot - first
+            table, slot = self._dense_boxes(first, last), _NO_SLOTS
+        else:
+            table, slot = self._box_table(times)
+        kernels.cast_boxes(
+            x, y, a, times, POSE_SLOT_S, first, table, slot, others, self._half_x,
+            self._half_y, float(max_range), out,
+        )  # fmt: skip
+        return out
+
+    def _dense_boxes(self, first: int, last: int) -> np.ndarray:
+        """(last − first + 1, M, 4) every body's box in each slot from first to last."""
+        if first == last:  # most LDS-01 packets
+            return self._boxes_at(first)[None]
+        return np.array([self._boxes_at(k) for k in range(first, last + 1)])
+
+    def _box_table(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, M, 4) every body's box in each time slot the rays span, and (N,) each ray's
+        row of it."""
+        slots = np.floor(times / POSE_SLOT_S).astype(np.int64)
+        first, last = int(slots.min()), int(slots.max())
+        if last - first < 16:
+            return self._dense_boxes(first, last), slots - first
+        unique, inverse = np.unique(slots, return_inverse=True)
+        table = np.array([self._boxes_at(int(k)) for k in unique])
+        return table, inverse.ravel().astype(np.int64)
+
+    def raycast_numpy(
+        self,
+        ox: np.ndarray | float,
+        oy: np.ndarray | float,
+        angles: np.ndarray | float,
+        max_range: float,
+        t: np.ndarray | float | None = None,
+        *,
+        exclude: int | None = None,
+    ) -> np.ndarray:
+        """:meth:`raycast` by whole-array numpy passes, the base world's ``raycast_numpy``
+        when it has one (the emulator's caster before the compiled one; the reference)."""
         x, y, a = _rays(ox, oy, angles)
-        out = np.asarray(self.base.raycast(x, y, a, max_range, t), dtype=np.float64)
+        base = getattr(self.base, "raycast_numpy", self.base.raycast)
+        out = np.asarray(base(x, y, a, max_range, t), dtype=np.float64)
         others = self._others(exclude)
         if t is None or len(others) == 0:
             return out
@@ -139,15 +192,8 @@ class FleetWorld:
 
     def _boxes_for(self, times: np.ndarray) -> np.ndarray:
         """(N, M, 4) the boxes each ray meets at its time, or (1, M, 4) when they share a slot."""
-        slots = np.floor(times / POSE_SLOT_S).astype(np.int64)
-        first, last = int(slots.min()), int(slots.max())
-        if first == last:  # one LDS-01 packet's readings mostly
-            return self._boxes_at(first)[None]
-        if last - first < 16:  # an LDS-01 packet spans 2 or 3 slots, an LDS-02 frame 3 or 4
-            table = np.array([self._boxes_at(k) for k in range(first, last + 1)])
-            return table[slots - first]
-        unique, inverse = np.unique(slots, return_inverse=True)
-        return np.array([self._boxes_at(int(k)) for k in unique])[inverse.ravel()]
+        table, slot = self._box_table(times)
+        return table if len(table) == 1 else table[slot]
 
     def _others(self, exclude: int | None) -> np.ndarray:
         """Indices of every body but ``exclude`` (kept per robot)."""
@@ -216,6 +262,16 @@ class FleetView:
         t: np.ndarray | float | None = None,
     ) -> np.ndarray:
         return self.fleet.raycast(ox, oy, angles, max_range, t, exclude=self.exclude)
+
+    def raycast_numpy(
+        self,
+        ox: np.ndarray | float,
+        oy: np.ndarray | float,
+        angles: np.ndarray | float,
+        max_range: float,
+        t: np.ndarray | float | None = None,
+    ) -> np.ndarray:
+        return self.fleet.raycast_numpy(ox, oy, angles, max_range, t, exclude=self.exclude)
 
     def collides(self, x: float, y: float, radius: float, t: float | None = None) -> bool:
         return self.fleet.collides(x, y, radius, t, exclude=self.exclude)

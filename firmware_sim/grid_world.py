@@ -3,7 +3,8 @@
 The map format: docs/protocols/zenoh-ros2.md §5.
 
 A ray stops where it enters the first occupied cell: an exact cell traversal (Amanatides &
-Woo 1987), vectorised over all rays at once. Distances are exact to the cell boundary.
+Woo 1987), compiled (firmware_sim/lidar_kernels.py; the whole-array numpy version stays as
+``GridWorld.raycast_numpy``, the reference). Distances are exact to the cell boundary.
 
 This traversal is kept apart from the estimator's (estimator/raycast/traversal.py) on purpose:
 the emulated lidar is the truth the estimator is tested against, so it must not share the
@@ -17,10 +18,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from firmware_sim import lidar_kernels as kernels
+
 if TYPE_CHECKING:
     from estimator.maps import OccupancyGrid
 
-__all__ = ["GridWorld", "as_rays"]
+__all__ = ["GridWorld", "as_rays", "rays_f64", "times_f64"]
 
 
 def as_rays(ox, oy, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -30,6 +33,28 @@ def as_rays(ox, oy, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         np.asarray(ox, dtype=np.float64), np.asarray(oy, dtype=np.float64), a
     )
     return x.ravel(), y.ravel(), a.ravel()
+
+
+def rays_f64(ox, oy, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`as_rays` as the compiled kernels take them (lidar_kernels.f64_vector), skipped
+    for three such arrays of one length already (what the lidars pass)."""
+    if (
+        isinstance(ox, np.ndarray)
+        and isinstance(oy, np.ndarray)
+        and isinstance(angles, np.ndarray)
+        and ox.ndim == 1
+        and ox.shape == oy.shape == angles.shape
+    ):
+        return kernels.f64_vector(ox), kernels.f64_vector(oy), kernels.f64_vector(angles)
+    x, y, a = as_rays(ox, oy, angles)  # broadcast views: copied, not written through
+    return np.array(x), np.array(y), np.array(a)
+
+
+def times_f64(t: np.ndarray | float, n: int) -> np.ndarray:
+    """One time per ray, (n,) float64 as the kernels take them."""
+    if isinstance(t, np.ndarray) and t.shape == (n,):
+        return kernels.f64_vector(t)
+    return np.array(np.broadcast_to(np.asarray(t, dtype=np.float64), (n,)).ravel())
 
 
 class GridWorld:
@@ -57,6 +82,7 @@ class GridWorld:
         if unknown_is_occupied:
             occ |= data < 0
         self.occupied = occ  # (H, W) bool, row 0 = lowest y
+        self._occ = np.ascontiguousarray(occ)  # what the compiled traversal reads
         self.resolution = float(grid.resolution)
         ox, oy, oyaw = (float(v) for v in grid.origin)
         self._origin = (ox, oy)
@@ -78,7 +104,24 @@ class GridWorld:
         max_range: float,
         t: np.ndarray | float | None = None,
     ) -> np.ndarray:
-        """(N,) distance to the first occupied cell along each ray (``t`` is ignored)."""
+        """(N,) distance to the first occupied cell along each ray (``t`` is ignored), by the
+        compiled traversal (firmware_sim/lidar_kernels.py)."""
+        x, y, a = rays_f64(ox, oy, angles)
+        gx, gy = self._to_grid(x, y)
+        out = np.empty(x.shape[0])
+        kernels.cast_grid(self._occ, gx, gy, a - self._yaw, max_range / self.resolution, out)
+        out *= self.resolution
+        return out
+
+    def raycast_numpy(
+        self,
+        ox: np.ndarray | float,
+        oy: np.ndarray | float,
+        angles: np.ndarray | float,
+        max_range: float,
+        t: np.ndarray | float | None = None,
+    ) -> np.ndarray:
+        """:meth:`raycast` by whole-array numpy passes (the reference the tests compare)."""
         x, y, a = as_rays(ox, oy, angles)
         gx, gy = self._to_grid(x, y)
         return (

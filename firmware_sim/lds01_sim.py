@@ -7,7 +7,9 @@ its last reading has been taken plus the time the packet needs on a 230400-baud 
 on an asyncio timer, so the stream has the real device's pace. Each reading is ray-cast
 from where the sensor was at that reading's own time (``SimRobot.pose_at``), with the
 mounting offset of the model (docs/estimator-models.md §2.5), then passed through the beam error
-model of :mod:`firmware_sim.lidar_noise`.
+model of :mod:`firmware_sim.lidar_noise`. The casts and the noise of a packet's six readings
+run in compiled kernels (firmware_sim/lidar_kernels.py, the emulator's own), and a
+revolution's reading times and random numbers are made at its start.
 """
 
 from __future__ import annotations
@@ -21,11 +23,16 @@ import numpy as np
 
 from drivers import lds01
 from drivers.tb3_models import TB3Model
-from firmware_sim.lidar_noise import LidarNoise, lds01_intensity
+from firmware_sim import lidar_kernels as kernels
+from firmware_sim.lidar_noise import LidarNoise
 from firmware_sim.pty import PtyDevice
 from firmware_sim.robot import SimRobot
 
 __all__ = ["LDS01Sim", "PacedLidarSim", "RaycastWorld"]
+
+_K = np.arange(lds01.READINGS_PER_REVOLUTION)  # reading k of a revolution
+_ANGLES = np.radians(lds01.READINGS_PER_REVOLUTION - 1 - _K)  # lds.md §3: ROS angle 359 - k
+_NONE = np.zeros(0)  # no ray origins in the sensor frame: the sensor's own
 
 
 class RaycastWorld(Protocol):
@@ -81,7 +88,9 @@ class PacedLidarSim:
         return self.pty.link_path
 
     def start(self) -> None:
-        """Power up: create the PTY (call from the event loop)."""
+        """Power up: create the PTY (call from the event loop). The compiled casts are ready
+        first (built or loaded from numba's cache), so the first units are not late."""
+        kernels.warm_up()
         self.pty.open()
         self._power_up()
 
@@ -180,8 +189,20 @@ class PacedLidarSim:
         optional ray origins in the sensor frame (m). The sensor sits at the model's mounting
         offset on the robot's x axis (base_footprint → base_scan).
         """
-        poses = np.array([self.robot.pose_at(float(t)) for t in times])
-        x, y, yaw = poses[:, 0], poses[:, 1], poses[:, 2]
+        stamps = times.tolist()
+        arcs = self.robot.arcs_between(min(stamps), max(stamps))
+        if arcs is not None:  # every reading in the past: the compiled path
+            ox, oy, angles = np.empty(len(stamps)), np.empty(len(stamps)), np.empty(len(stamps))
+            lx, ly = local_origin if local_origin is not None else (_NONE, _NONE)
+            kernels.sensor_rays(
+                arcs, kernels.f64_vector(times), self.model.lidar_offset_x_m,
+                kernels.f64_vector(local_angles), kernels.f64_vector(lx), kernels.f64_vector(ly),
+                ox, oy, angles,
+            )  # fmt: skip
+            return np.asarray(
+                self.world.raycast(ox, oy, angles, max_range, times), dtype=np.float64
+            )
+        x, y, yaw = np.array([self.robot.pose_at(t) for t in stamps]).T
         c, s = np.cos(yaw), np.sin(yaw)
         ox = x + self.model.lidar_offset_x_m * c
         oy = y + self.model.lidar_offset_x_m * s
@@ -220,6 +241,11 @@ class LDS01Sim(PacedLidarSim):
         self._rev_start = 0.0
         self._rev_rpm = rpm
         self._packet = 0
+        # each revolution's reading times and random numbers (_new_revolution)
+        self._rev_times: np.ndarray = np.zeros(lds01.READINGS_PER_REVOLUTION)
+        self._draws = LidarNoise.off().draw(self.rng, lds01.READINGS_PER_REVOLUTION)
+        self._intensity_normal = np.zeros(lds01.READINGS_PER_REVOLUTION)
+        self._noise_args = np.zeros(5)
 
     def _power_up(self) -> None:
         if self.autostart:
@@ -250,26 +276,34 @@ class LDS01Sim(PacedLidarSim):
         jitter = self.rpm_jitter * float(self.rng.standard_normal()) if self.rpm_jitter else 0.0
         self._rev_rpm = min(max(self.rpm + jitter, self.rpm - 10.0), self.rpm + 10.0)
         self.revolution_starts = [*self.revolution_starts[-9:], start]
+        # What does not depend on where the robot is, for the whole revolution at once: each
+        # reading's time, and the random numbers of its noise and intensity. The casts wait for
+        # each packet's readings: the robot's pose at a reading is known only once it is past.
+        self._rev_times = start + _K * self._reading_dt
+        self._draws = self.noise.draw(self.rng, lds01.READINGS_PER_REVOLUTION)
+        self._intensity_normal = self.rng.standard_normal(lds01.READINGS_PER_REVOLUTION)
+        n = self.noise
+        self._noise_args = np.array(
+            [n.sigma_hit, n.lambda_short, lds01.RANGE_MAX_M, lds01.RANGE_MIN_M, lds01.RANGE_MAX_M]
+        )
 
     def _next_due(self) -> float:
         last_k = lds01.READINGS_PER_PACKET * self._packet + lds01.READINGS_PER_PACKET - 1
         return self._rev_start + last_k * self._reading_dt + lds01.WIRE_TIME_S
 
     def _emit(self) -> bytes:
-        n, dt = self._packet, self._reading_dt
-        k = lds01.READINGS_PER_PACKET * n + np.arange(lds01.READINGS_PER_PACKET)
-        times = self._rev_start + k * dt
-        angles = np.radians(lds01.READINGS_PER_REVOLUTION - 1 - k)  # lds.md §3: ROS angle 359 - k
-        z_star = self._cast(times, angles, lds01.RANGE_MAX_M + 1.0)
-        z = self.noise.apply(
-            z_star, self.rng, range_min=lds01.RANGE_MIN_M, range_max=lds01.RANGE_MAX_M
-        )
-        mm = np.clip(np.rint(z * 1000.0), 0, 0xFFFF).astype(np.int64)
+        n = self._packet
+        sl = slice(lds01.READINGS_PER_PACKET * n, lds01.READINGS_PER_PACKET * (n + 1))
+        z_star = self._cast(self._rev_times[sl], _ANGLES[sl], lds01.RANGE_MAX_M + 1.0)
+        d = self._draws
+        mm = np.empty(lds01.READINGS_PER_PACKET, dtype=np.int64)
+        intensity = np.empty_like(mm)
+        kernels.lds01_readings(
+            kernels.f64_vector(z_star), d.kind[sl], d.normal[sl], d.aux[sl],
+            self._intensity_normal[sl], self._noise_args, mm, intensity,
+        )  # fmt: skip
         packet = lds01.encode_packet(
-            n,
-            round(self._rev_rpm * 10),
-            mm.tolist(),
-            lds01_intensity(mm / 1000.0, self.rng).tolist(),
+            n, round(self._rev_rpm * 10), tuple(mm.tolist()), tuple(intensity.tolist())
         )
         self._packet += 1
         if self._packet == lds01.PACKETS_PER_REVOLUTION:

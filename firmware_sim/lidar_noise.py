@@ -21,9 +21,32 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-__all__ = ["HIT", "MAX", "RAND", "SHORT", "LidarNoise", "lds01_intensity", "lds02_confidence"]
+from firmware_sim import lidar_kernels as kernels
+from firmware_sim.lidar_kernels import HIT, MAX, RAND, SHORT
 
-HIT, SHORT, MAX, RAND = 0, 1, 2, 3  # mixture component of each sample
+__all__ = [
+    "HIT",
+    "MAX",
+    "RAND",
+    "SHORT",
+    "LidarNoise",
+    "NoiseDraws",
+    "lds01_intensity",
+    "lds02_confidence",
+]
+
+# a sample's mixture component: HIT, SHORT, MAX, RAND (0..3)
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseDraws:
+    """The random numbers of n readings, drawn ahead (:meth:`LidarNoise.draw`): each one's
+    mixture component, a N(0, 1) draw for the hit's noise and a U[0, 1) draw that places a
+    short or random reading (a reading is one component only, so one uniform serves both)."""
+
+    kind: np.ndarray  # (n,) int64, HIT..RAND
+    normal: np.ndarray  # (n,) float64
+    aux: np.ndarray  # (n,) float64
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +109,18 @@ class LidarNoise:
     def is_off(self) -> bool:
         return self.sigma_hit == 0 and self.p_short == self.p_max == self.p_rand == 0
 
+    def draw(self, rng: np.random.Generator, n: int) -> NoiseDraws:
+        """The random numbers of ``n`` readings. The component is drawn by inverse CDF, a
+        uniform looked up in the cumulative weights: what ``rng.choice(4, p=…)`` does, without
+        its cost per call. With the noise off, nothing is drawn (every reading a hit)."""
+        if self.is_off:
+            zeros = np.zeros(n)
+            return NoiseDraws(np.zeros(n, dtype=np.int64), zeros, zeros)
+        cdf = np.cumsum([max(self.p_hit, 0.0), self.p_short, self.p_max, self.p_rand])
+        cdf /= cdf[-1]
+        kind = np.searchsorted(cdf, rng.random(n), side="right").astype(np.int64)
+        return NoiseDraws(kind, rng.standard_normal(n), rng.random(n))
+
     def sample(
         self, z_star: np.ndarray, rng: np.random.Generator, z_max: float
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -93,24 +128,24 @@ class LidarNoise:
 
         A failure reads exactly ``z_max``; z* = ∞ (no object) gives ∞ for a hit.
         """
-        z_star = np.asarray(z_star, dtype=np.float64)
+        z_star = np.array(z_star, dtype=np.float64).reshape(-1)
         n = z_star.shape[0]
         if self.is_off:
-            return z_star.copy(), np.full(n, HIT)
-        kind: np.ndarray = rng.choice(  # type: ignore[assignment]
-            4, size=n, p=[self.p_hit, self.p_short, self.p_max, self.p_rand]
-        )
-        z = z_star + self.sigma_hit * rng.standard_normal(n)
-        short = kind == SHORT
-        if short.any():
-            # inverse CDF of the exponential truncated to [0, min(z*, z_max)] (seed eq. p_short)
-            top = np.minimum(z_star[short], z_max)
-            u = rng.random(short.sum())
-            z[short] = -np.log1p(-u * -np.expm1(-self.lambda_short * top)) / self.lambda_short
-        z[kind == MAX] = z_max
-        rand = kind == RAND
-        z[rand] = rng.uniform(0.0, z_max, rand.sum())
-        return z, kind
+            return z_star, np.full(n, HIT)
+        d = self.draw(rng, n)
+        return self.sample_drawn(z_star, d, z_max), d.kind
+
+    def sample_drawn(self, z_star: np.ndarray, draws: NoiseDraws, z_max: float) -> np.ndarray:
+        """The readings for true ranges z* (N,) from random numbers drawn ahead (N,):
+        hit z* + σ_hit·normal; short by the inverse CDF of the exponential truncated to
+        [0, min(z*, z_max)] (seed eq. p_short); failure z_max; random aux·z_max
+        (firmware_sim/lidar_kernels.py)."""
+        out = np.empty(z_star.shape[0])
+        kernels.mixture(
+            kernels.f64_vector(z_star), draws.kind, draws.normal, draws.aux,
+            self.sigma_hit, self.lambda_short, float(z_max), out,
+        )  # fmt: skip
+        return out
 
     def apply(
         self,
@@ -132,7 +167,8 @@ def lds01_intensity(ranges_m: np.ndarray, rng: np.random.Generator) -> np.ndarra
     """Plausible LDS-01 intensities (u16): strong up close, fading with range; 0 for no return.
 
     The unit is not documented (docs/protocols/lds.md §2 only gives the field); the shape, not
-    the scale, is what a consumer may rely on.
+    the scale, is what a consumer may rely on. The emulated LDS-01 computes the same formula in
+    its compiled packet kernel (firmware_sim/lidar_kernels.py, ``lds01_readings``).
     """
     r = np.asarray(ranges_m, dtype=np.float64)
     base = 4000.0 * np.exp(-r / 1.5) + 200.0

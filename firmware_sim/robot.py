@@ -184,6 +184,17 @@ class SimRobot:
         seg = self._segments[i]
         return integrate_arc(seg.pose0, seg.v, seg.w, max(0.0, t - seg.t0))
 
+    def arcs_between(self, t_first: float, t_last: float) -> np.ndarray | None:
+        """(K, 6) rows t0, x, y, yaw, v, w of the arcs driven from ``t_first`` to ``t_last``,
+        oldest first: :meth:`pose_at` (t) for t in the span is ``integrate_arc`` from the last
+        row with t0 ≤ t (the first row for earlier times). None when ``t_last`` is not in the
+        past (pose_at answers with the pose now there)."""
+        if t_last >= self._t:
+            return None
+        i = max(0, bisect.bisect_right(self._seg_t, t_first) - 1)
+        j = max(0, bisect.bisect_right(self._seg_t, t_last) - 1)
+        return np.array([(s.t0, *s.pose0, s.v, s.w) for s in self._segments[i : j + 1]])
+
     # -- internals -------------------------------------------------------------
     def _draw_actual(self) -> None:
         ul, ur = self._cmd

@@ -4,8 +4,9 @@ Two kinds of world share one small interface (:class:`World`):
 
 * :class:`GeometryWorld` — line segments (polygons become their edges) and solid discs,
   plus optional :class:`MovingObstacle` discs walking back and forth ("unexpected objects"
-  of the beam model, docs/estimator-models.md §1.5). Ray casts are exact and vectorised over
-  many rays at once.
+  of the beam model, docs/estimator-models.md §1.5). Ray casts are exact, compiled
+  (firmware_sim/lidar_kernels.py, the emulator's own caster, kept apart from the estimator's);
+  ``raycast_numpy`` is the same cast in whole-array numpy passes, the reference.
 * :class:`GridWorld` — a ROS map_server occupancy grid (docs/protocols/zenoh-ros2.md §5); a ray
   stops at the first occupied cell it enters (exact cell traversal, Amanatides & Woo).
 
@@ -30,7 +31,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from firmware_sim.grid_world import GridWorld, as_rays
+from firmware_sim import lidar_kernels as kernels
+from firmware_sim.grid_world import GridWorld, as_rays, rays_f64, times_f64
 from firmware_sim.world_file import WorldFormatError, parse_geometry
 
 __all__ = [
@@ -57,6 +59,7 @@ TB3_WORLD_SPAWN: tuple[float, float, float] = (-2.0, -0.5, 0.0)
 KeepClear = tuple[float, float] | Sequence[tuple[float, float]]  # one point or several
 
 _CHUNK = 512  # rays per vectorised block: the (N, 3S) temporaries stay in cache
+_NO_TIMES = np.zeros(0)  # the static world only
 
 
 @runtime_checkable
@@ -127,11 +130,11 @@ def _moving_centres(moving: Sequence[MovingObstacle], t: np.ndarray) -> tuple[np
     return cx, cy, np.array([m.radius for m in moving])
 
 
-# -- exact vectorised kernels ------------------------------------------------------------------
+# -- exact vectorised numpy kernels (GeometryWorld.raycast_numpy, the reference) ----------------
 # Every ray-vs-segment and ray-vs-static-disc quantity is bilinear in the ray's features
 # [ox, oy, 1, dx, dy, o×d, o·d, |o|²], so one matrix product (N, 8) @ (8, 3S + 2C) yields
 # them all; the rest is a handful of elementwise passes. That is what makes ≥ 1 M rays/s.
-_EPS_S = 1e-9  # segments are closed and a hair longer: a ray through a shared vertex can't slip by
+_EPS_S = kernels.SEGMENT_EPS  # segments are closed and a hair longer (lidar_kernels.py)
 
 
 def _static_matrix(seg: np.ndarray, circ: np.ndarray) -> np.ndarray:
@@ -272,6 +275,12 @@ class GeometryWorld:
             raise ValueError("circle radii must be > 0")
         self.moving = list(self.moving)
         self._matrix = _static_matrix(self.segments, self.circles)
+        # what the compiled caster reads, made once: segments as rows a, e = b − a; discs
+        self._seg_rows = np.ascontiguousarray(
+            np.column_stack([self.segments[:, :2], self.segments[:, 2:] - self.segments[:, :2]])
+        )
+        self._circ = np.ascontiguousarray(self.circles)
+        self._walkers_of: tuple[list[MovingObstacle], np.ndarray] = ([], np.zeros((0, 8)))
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -307,8 +316,44 @@ class GeometryWorld:
         """(N,) exact distance to the first hit; ``np.inf`` beyond ``max_range``.
 
         ``ox``, ``oy``, ``angles`` (rad, world frame) broadcast to N rays; ``t`` is one epoch
-        time or one per ray (moving obstacles); None ignores the moving obstacles.
+        time or one per ray (moving obstacles); None ignores the moving obstacles. Cast by
+        the compiled kernel (firmware_sim/lidar_kernels.py).
         """
+        x, y, a = rays_f64(ox, oy, angles)
+        times = _NO_TIMES
+        if t is not None and self.moving:
+            times = times_f64(t, x.shape[0])
+        out = np.empty(x.shape[0])
+        kernels.cast_geometry(
+            x, y, a, times, self._seg_rows, self._circ, self._walkers(), float(max_range), out
+        )
+        return out
+
+    def _walkers(self) -> np.ndarray:
+        """(M, 8) the walking discs as the kernel reads them, rebuilt when ``moving`` changed."""
+        seen, rows = self._walkers_of
+        if seen != self.moving:
+            rows = np.array(
+                [
+                    [*m.start, m.end[0] - m.start[0], m.end[1] - m.start[1]]
+                    + [m.radius, m.speed, m.phase_m, m.length]
+                    for m in self.moving
+                ],
+                dtype=np.float64,
+            ).reshape(-1, 8)
+            self._walkers_of = (list(self.moving), rows)
+        return rows
+
+    def raycast_numpy(
+        self,
+        ox: np.ndarray | float,
+        oy: np.ndarray | float,
+        angles: np.ndarray | float,
+        max_range: float,
+        t: np.ndarray | float | None = None,
+    ) -> np.ndarray:
+        """:meth:`raycast` by whole-array numpy passes (the emulator's caster before the
+        compiled one; tests and benchmarks/bench_fleet_lidar.py compare the two)."""
         x, y, a = as_rays(ox, oy, angles)
         times = None
         if t is not None and self.moving:
