@@ -1,6 +1,7 @@
 """The bridge at real time: pose latency percentiles and the bridge process's CPU use.
 
     .venv/bin/python benchmarks/bench_bridge.py [--seconds 60] [--particles N] [--ros2 off|bridge|rmw_zenoh]
+        [--gil-ms 5,0.5 --rounds 3]
 
 Two processes, as with a real robot: ``python -m firmware_sim`` (OpenCR + LDS-01 on PTYs, the
 TurtleBot3 World geometry) and ``tb3-bridge run`` against its links. This script drives the
@@ -19,6 +20,7 @@ import json
 import os
 import shlex
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -65,8 +67,35 @@ def main() -> None:
         "--particles", type=int, default=None, help="particle count (default: MCLConfig's)"
     )
     ap.add_argument("--ros2", choices=("off", "bridge", "rmw_zenoh"), default="off")
+    ap.add_argument(
+        "--gil-ms",
+        default="",
+        help="comma-separated GIL switch intervals (ms) for the bridge, run in turns "
+        "(TB3_GIL_SWITCH_INTERVAL_MS; default: the bridge's own, bridge/service/app.py)",
+    )
+    ap.add_argument("--rounds", type=int, default=1, help="turns over --gil-ms (default 1)")
     args = ap.parse_args()
+    print(machine_line(python=True))
+    values = [v for v in args.gil_ms.split(",") if v] or [""]
+    rows: dict[str, list[dict[str, float]]] = {v: [] for v in values}
+    for _ in range(args.rounds):
+        for v in values:
+            if len(values) > 1 or args.rounds > 1:
+                print(
+                    f"\n--- GIL switch interval {v or 'default'} ms, load {os.getloadavg()[0]:.1f}"
+                )
+            rows[v].append(run_once(args, v))
+    if len(values) > 1 or args.rounds > 1:
+        print("\nmedians over the rounds (GIL ms: rate Hz, latency p50 / p99 ms, CPU %):")
+        for v, rs in rows.items():
+            med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
+            print(
+                f"  {v or 'default':>7}: {med['rate']:.2f} Hz, {med['p50']:.1f} / {med['p99']:.1f} ms, "
+                f"{med['cpu']:.0f} %"
+            )
 
+
+def run_once(args: argparse.Namespace, gil_ms: str) -> dict[str, float]:
     links = Path(tempfile.mkdtemp(prefix="tb3-bench-"))
     fw_port, br_port = free_port(), free_port()
     firmware = [
@@ -100,7 +129,6 @@ def main() -> None:
     ]
     if args.particles:
         bridge += ["--particles", str(args.particles)]
-    print(machine_line(python=True))
     print(f"command: {shlex.join(firmware)}")
     print(f"         {shlex.join(bridge)}")
     fw = subprocess.Popen(firmware, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -111,7 +139,8 @@ def main() -> None:
         for line in fw.stdout:
             if "ready" in line:
                 break
-        br = subprocess.Popen(bridge, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        env = {**os.environ, **({"TB3_GIL_SWITCH_INTERVAL_MS": gil_ms} if gil_ms else {})}
+        br = subprocess.Popen(bridge, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         conf = {
             "mode": "peer",
             "connect": {"endpoints": [f"tcp/127.0.0.1:{br_port}", f"tcp/127.0.0.1:{fw_port}"]},
@@ -174,6 +203,12 @@ def main() -> None:
             f"bridge CPU: median {100 * shares[len(shares) // 2]:.0f} % of one core over {len(shares)} slices "
             f"of 10 s (min {100 * shares[0]:.0f} %, max {100 * shares[-1]:.0f} %)"
         )
+        return {
+            "rate": rate,
+            "p50": float(lat["p50"]),
+            "p99": float(lat["p99"]),
+            "cpu": 100 * shares[len(shares) // 2],
+        }
     finally:
         if session is not None:
             session.close()

@@ -204,8 +204,31 @@ class Shell:
         return EXIT_FAILURE if failed else None
 
 
+# The interpreter lets a thread that waits for the GIL take it after this long (CPython's default
+# is 5 ms). The estimator thread holds the GIL between its numpy calls for milliseconds at a time;
+# each time the event loop returns from a system call (a serial read or write, epoll) while the
+# estimator runs, it waits up to one interval to go on, so a 5 ms interval puts several 5 ms
+# waits into the path from a revolution's last byte to its pose (docs/overload.md, "The GIL").
+GIL_SWITCH_INTERVAL_MS = 0.5
+GIL_SWITCH_ENV = "TB3_GIL_SWITCH_INTERVAL_MS"  # an override, for measuring (benchmarks/bench_gil.py)
+
+
+def set_gil_switch_interval() -> float:
+    """Set the interpreter's switch interval (``GIL_SWITCH_INTERVAL_MS``, or the environment's
+    ``TB3_GIL_SWITCH_INTERVAL_MS`` when it holds a positive number); return it in ms."""
+    try:
+        ms = float(os.environ.get(GIL_SWITCH_ENV, GIL_SWITCH_INTERVAL_MS))
+    except ValueError:
+        ms = GIL_SWITCH_INTERVAL_MS
+    if not (math.isfinite(ms) and ms > 0):
+        ms = GIL_SWITCH_INTERVAL_MS
+    sys.setswitchinterval(ms / 1000.0)
+    return ms
+
+
 def run_command(prog: str, config: BridgeConfig, body: Callable[[Shell], Awaitable[int]]) -> int:
     """The lifecycle of a service command: ``body`` runs once the map and Zenoh are up."""
+    set_gil_switch_interval()
     try:
         return asyncio.run(_shell(prog, config, body))
     except KeyboardInterrupt:  # Ctrl-C before the handlers were installed
