@@ -171,3 +171,36 @@ def test_a_bag_that_defines_a_standard_type_with_other_fields_is_a_log_error(
             writer.write(conn, 1_000 + k, bytes(ts.serialize_cdr(msg, name)))
     with pytest.raises(LogError, match="is not the sensor_msgs/msg/LaserScan the bridge reads"):
         read_log(bag)
+
+
+def test_a_sqlite3_bag_naming_a_topic_in_bytes_is_a_log_error(tmp_path: Path) -> None:
+    # found by benchmarks/fuzz_all.py (bag-sqlite3, input 26 356 of 100 000): sqlite keeps any
+    # value in any column, and a topic name stored as a BLOB made sorting the topics a TypeError
+    import sqlite3
+
+    from bridge.logs.record import Recorder
+    from drivers.samples import OdometrySample
+    from drivers.scan import Scan
+
+    bag = tmp_path / "bag"
+    with Recorder(bag, storage="sqlite3") as rec:
+        rec.write_odometry(OdometrySample(100.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        ranges = np.full(36, 1.5, dtype=np.float32)
+        rec.write_scan(
+            Scan.from_revolution(
+                stamp=100.0, rpm=300.0, ranges=ranges, intensities=ranges,
+                angle_min=0.0, angle_increment=0.1, range_min=0.1, range_max=3.5,
+            )
+        )  # fmt: skip
+    (db3,) = bag.glob("*.db3")
+    db = sqlite3.connect(db3)
+    with db:
+        db.execute("UPDATE topics SET name = CAST(name AS BLOB) WHERE name LIKE '%odom'")
+    db.close()
+    with pytest.raises(LogError, match="corrupt bag: a topic whose name or type is not text"):
+        read_log(db3)  # the storage file alone: the topics come from its table
+    with pytest.raises(LogError, match="corrupt bag: a topic whose name or type is not text"):
+        read_log_bytes(db3.name, db3.read_bytes())
+    # the directory: the topics come from metadata.yaml, and /odom's rows are not found
+    with pytest.raises(LogError, match="has no messages"):
+        read_log(bag)

@@ -178,6 +178,17 @@ def _open_reader(p: Path | MemoryPath):  # type: ignore[no-untyped-def]
         reader.open()
     except Exception as exc:  # rosbags raises several unrelated types for a bad file
         raise LogError(f"{p}: cannot read as a ROS bag: {exc}") from exc
+    # sqlite stores any value in any column: a damaged bag can name a topic or a type in bytes
+    odd = [
+        c
+        for c in reader.connections
+        if not (isinstance(c.topic, str) and isinstance(c.msgtype, str))
+    ]
+    if odd:
+        reader.close()
+        raise LogError(
+            f"{p}: corrupt bag: a topic whose name or type is not text ({odd[0].topic!r})"
+        )
     reader.typestore = _typestore_like(reader.typestore)
     return reader
 
