@@ -202,6 +202,42 @@ async def test_opencr_reboot_and_unplug_driver_reconnects_and_drives_again(tmp_p
 
 
 @pytest.mark.timeout(90)
+async def test_a_reboot_while_driving_stops_the_wheels_so_odometry_still_matches(
+    tmp_path: Path,
+) -> None:
+    """Power off = torque off: the robot stands still through the reboot. (It used to keep its
+    last wheel speeds for the whole window, motion the driver cannot see: it drops the encoder
+    delta across a reboot, as a real board's motors restart their count.)"""
+    odoms: list[OdometrySample] = []
+    async with emulated(tmp_path, f"reboot={NEVER}:1.5", opencr_link=tmp_path / "opencr") as emu:
+        sched = emu.fault_scheduler
+        assert sched is not None
+        driver = OpenCRDriver(str(tmp_path / "opencr"), on_odometry=odoms.append)
+        async with running(driver):
+            await wait_for(lambda: driver.ready, timeout=20, what="driver ready")
+            _, x0, y0, yaw0 = emu.ground_truth()
+            odom0 = odoms[-1]
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:  # turning along an arc when the board resets
+                driver.set_velocity(0.1, 0.8)
+                await asyncio.sleep(0.05)
+            await sched.inject("reboot")
+            driver.set_velocity(0.0, 0.0)
+            await wait_for(lambda: driver.counters.losses >= 1 and driver.ready, timeout=30,
+                           what="reconnected after the reboot")  # fmt: skip
+            n = len(odoms)
+            await wait_for(lambda: len(odoms) >= n + 5, timeout=10, what="odometry again")
+            _, x1, y1, yaw1 = emu.ground_truth()
+            odom1 = odoms[-1]
+    turned_truth, turned_odom = wrap_angle(yaw1 - yaw0), wrap_angle(odom1.yaw - odom0.yaw)
+    assert abs(turned_truth) > 0.5  # it did turn before the reset
+    assert abs(wrap_angle(turned_odom - turned_truth)) < 0.15, (turned_odom, turned_truth)
+    moved_truth = ((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5
+    moved_odom = ((odom1.x - odom0.x) ** 2 + (odom1.y - odom0.y) ** 2) ** 0.5
+    assert abs(moved_odom - moved_truth) < 0.03, (moved_odom, moved_truth)
+
+
+@pytest.mark.timeout(90)
 async def test_a_reboot_does_not_turn_the_imu_odometry(tmp_path: Path) -> None:
     """The rebooted board's IMU heading starts again at 0: odometry with --use-imu must not
     take that for the robot turning (it used to turn by the whole heading reached so far)."""
