@@ -23,6 +23,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
@@ -214,23 +215,24 @@ class JobsProgress:
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.period = 0.25 if self.tty else every_s
-        self.state: dict[int, tuple[int, int, float]] = {}  # index → done, total, started
+        # index → scans done, total, and the first report's (scans done, time)
+        self.state: dict[int, tuple[int, int, tuple[int, float]]] = {}
         self.finished: set[int] = set()
         self._last = -math.inf
 
     def update(self, index: int, done: int, total: int) -> None:
-        started = self.state.get(index, (0, 0, time.perf_counter()))[2]
-        self.state[index] = (done, total, started)
+        first = self.state.get(index, (0, 0, (done, time.perf_counter())))[2]
+        self.state[index] = (done, total, first)
         if done < 0 or done >= total:
             self.finished.add(index)
 
     def line(self) -> str:
         now = time.perf_counter()
         parts = [f"replay jobs {len(self.finished)}/{len(self.specs)} done"]
-        for index, (done, total, started) in sorted(self.state.items()):
+        for index, (done, total, (done0, t0)) in sorted(self.state.items()):
             if index in self.finished:
                 continue
-            rate = done / max(now - started, 1e-9)
+            rate = (done - done0) / (now - t0) if now > t0 and done > done0 else 0.0
             eta = (total - done) / rate if rate > 0 else math.inf
             eta_text = (
                 "--:--" if not math.isfinite(eta) else f"{int(eta) // 60}:{int(eta) % 60:02d}"
@@ -275,10 +277,19 @@ def run_jobs(
         with ProcessPoolExecutor(max_workers=min(jobs, len(specs)), mp_context=ctx) as pool:
             futures = [pool.submit(_worker, spec) for spec in specs]
             _follow(futures, messages, progress)
-            outcomes = [f.result() for f in futures]
+            outcomes = [_outcome(f) for f in futures]
     finally:
         _SHARED.clear()
     return [JobResult(spec, res, err) for spec, (res, err) in zip(specs, outcomes, strict=True)]
+
+
+def _outcome(future: Future[Any]) -> tuple[ReplayResult | None, str]:
+    """A job's (result, error); a worker that died (killed, out of memory) fails its job."""
+    try:
+        result: tuple[ReplayResult | None, str] = future.result()
+        return result
+    except BrokenProcessPool as exc:
+        return None, f"its worker process ended without a result ({exc})"
 
 
 def _prepare_caster(log: RobotLog, grid: OccupancyGrid, base: ReplayOptions) -> None:
@@ -321,8 +332,8 @@ def _follow(futures: list[Future[Any]], messages: Any, progress: JobsProgress | 
             progress.update(index, done, total)
             progress.draw()
     if progress is not None:
-        for f, index in zip(futures, range(len(futures)), strict=True):
-            if f.exception() is None and index not in progress.finished:
+        for index in range(len(futures)):
+            if index not in progress.finished:
                 progress.update(index, 1, 1)
         progress.draw(force=True)
 
