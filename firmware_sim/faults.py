@@ -322,11 +322,10 @@ def _unplug(emu: Any, names: list[str], rng: np.random.Generator) -> dict[str, A
 def _power_off(emu: Any) -> dict[str, Any]:
     """The board resets: its USB link goes, and its DYNAMIXEL power drops — the motors' RAM
     back to its defaults, of which torque off and goal velocity 0 are what moves the robot: the
-    wheels stop at once, and stay still after the new board switches torque on, until the
-    bridge commands them again. (The robot used to keep its last wheel speeds through the
-    window and after it: a reboot while turning turned it by radians that no encoder delta
-    reported — the driver rightly drops the delta across a reboot, since a real board's motors
-    restart their count — and MCL lost its pose.)"""
+    wheels stop at once and stand until a board drives them again. (The robot used to keep its
+    last wheel speeds through the whole window: a reboot while turning turned it by radians
+    that no encoder delta reported — the driver rightly drops the delta across a reboot, since
+    a real board's motors restart their count — and MCL lost its pose.)"""
     emu.devices["opencr"].close()
     for motor in emu.wheel_motors.motors.values():
         motor.set("torque_enable", 0)
