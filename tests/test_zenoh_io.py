@@ -319,20 +319,24 @@ async def test_closed_io_ignores_input() -> None:
 # --- ROS 2 layouts ---------------------------------------------------------------------------
 
 
+def _ros2_io(
+    a: zenoh.Session, ros2: Ros2Settings, cmds: list[CmdVel], b: zenoh.Session, keys: str
+) -> tuple[ZenohIO, Collector, zenoh.Subscriber[None]]:
+    """The bridge's I/O on ``a`` with a ROS 2 layout, its commands into ``cmds``, and what
+    ``b`` receives of ``keys`` (the subscriber, to undeclare)."""
+    loop = asyncio.get_running_loop()
+    io = ZenohIO(a, "tb3", loop=loop, on_cmd_vel=cmds.append, ros2=ros2)
+    got = Collector()
+    return io, got, b.declare_subscriber(keys, got)
+
+
 async def test_ros2_bridge_layout_decodes_with_rosbags() -> None:
     cmds: list[CmdVel] = []
     with session_pair() as (a, b, _):
-        io = ZenohIO(
-            a,
-            "tb3",
-            loop=asyncio.get_running_loop(),
-            on_cmd_vel=cmds.append,
-            ros2=Ros2Settings(mode="bridge"),
-        )
-        got = Collector()
-        sub = b.declare_subscriber("tb3/**", got)
+        io, got, sub = _ros2_io(a, Ros2Settings(mode="bridge"), cmds, b, "tb3/**")
         try:
             wanted = {
+                "tb3/pose",  # the JSON key beside its ROS twin (checked below)
                 "tb3/amcl_pose",
                 "tb3/odom_ros",
                 "tb3/scan_ros",
@@ -390,15 +394,7 @@ async def test_ros2_bridge_layout_decodes_with_rosbags() -> None:
 async def test_rmw_zenoh_layout_keys_attachments_and_tokens() -> None:
     cmds: list[CmdVel] = []
     with session_pair() as (a, b, _):
-        io = ZenohIO(
-            a,
-            "tb3",
-            loop=asyncio.get_running_loop(),
-            on_cmd_vel=cmds.append,
-            ros2=Ros2Settings(mode="rmw_zenoh"),
-        )
-        got = Collector()
-        sub = b.declare_subscriber("0/**", got)
+        io, got, sub = _ros2_io(a, Ros2Settings(mode="rmw_zenoh"), cmds, b, "0/**")
         try:
             await wait_for(
                 lambda: (
