@@ -96,7 +96,9 @@ class FleetWorld:
         self._half_y = np.array([f.width_m / 2 for f in fp])
         self._centre_x = np.array([f.centre_x_m for f in fp])
         self._radius = np.hypot(self._half_x, self._half_y)  # box centre to a corner
-        self._slots: dict[int, np.ndarray] = {}  # time slot -> (M, 4) boxes, oldest first
+        # every body's box in the last _KEPT_SLOTS time slots: slot k in row k % _KEPT_SLOTS
+        self._ring = np.zeros((_KEPT_SLOTS, len(self.bodies), 4))
+        self._ring_slot = [-1] * _KEPT_SLOTS  # the slot each row holds (-1: none yet)
         self._others_of: dict[int | None, np.ndarray] = {}
 
     @property
@@ -134,12 +136,14 @@ class FleetWorld:
         first = math.floor(min(stamps) / POSE_SLOT_S)
         last = math.floor(max(stamps) / POSE_SLOT_S)
         if last - first < 16:  # an LDS-01 packet spans 1 to 3 slots, an LDS-02 frame 3 or 4
-            # the kernel takes ray i's row as its slot - first
-            table, slot = self._dense_boxes(first, last), _NO_SLOTS
+            for k in range(first, last + 1):
+                self._boxes_at(k)
+            # ray i reads row ⌊t / POSE_SLOT_S⌋ % _KEPT_SLOTS of the ring
+            table, origin, slot = self._ring, 0, _NO_SLOTS
         else:
-            table, slot = self._box_table(times)
+            (table, slot), origin = self._box_table(times), 0
         kernels.cast_boxes(
-            x, y, a, times, POSE_SLOT_S, first, table, slot, others, self._half_x,
+            x, y, a, times, POSE_SLOT_S, origin, table, slot, others, self._half_x,
             self._half_y, float(max_range), out,
         )  # fmt: skip
         return out
@@ -158,7 +162,8 @@ class FleetWorld:
         if last - first < 16:
             return self._dense_boxes(first, last), slots - first
         unique, inverse = np.unique(slots, return_inverse=True)
-        table = np.array([self._boxes_at(int(k)) for k in unique])
+        # copies: more slots than the ring holds may be asked for
+        table = np.array([self._boxes_at(int(k)).copy() for k in unique])
         return table, inverse.ravel().astype(np.int64)
 
     def raycast_numpy(
@@ -204,20 +209,20 @@ class FleetWorld:
         return others
 
     def _boxes_at(self, slot: int) -> np.ndarray:
-        """(M, 4): every body's box centre x, y and heading cos, sin in time slot ``slot``."""
-        boxes = self._slots.get(slot)
-        if boxes is not None:
+        """(M, 4): every body's box centre x, y and heading cos, sin in time slot ``slot``
+        (a row of the ring, computed the first time the slot is asked for)."""
+        row = slot % _KEPT_SLOTS
+        boxes = self._ring[row]
+        if self._ring_slot[row] == slot:
             return boxes
         now = self.bodies[0].robot.clock()
         t = min((slot + 0.5) * POSE_SLOT_S, now)
         poses = np.array([body.poses_at([t], now)[0] for body in self.bodies])
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        boxes = np.column_stack(
-            [poses[:, 0] + self._centre_x * c, poses[:, 1] + self._centre_x * s, c, s]
-        )
-        self._slots[slot] = boxes
-        while len(self._slots) > _KEPT_SLOTS:
-            del self._slots[next(iter(self._slots))]
+        boxes[:, 0] = poses[:, 0] + self._centre_x * c
+        boxes[:, 1] = poses[:, 1] + self._centre_x * s
+        boxes[:, 2], boxes[:, 3] = c, s
+        self._ring_slot[row] = slot
         return boxes
 
     def collides(

@@ -187,15 +187,15 @@ def cast_boxes(
     """out[i] = min(out[i], distance to the nearest box of ``others``), boxes within max_range.
 
     boxes (K, M, 4): box j's centre x, y and heading cos, sin in row k of the table; ray i
-    meets the boxes of row slot[i], or with ``slot`` empty of row ⌊times[i] / slot_s⌋ − first
-    (the table holds every slot from first on). hx, hy (M,): half sizes. A ray starting inside
-    a box sees its far side.
+    meets the boxes of row slot[i], or with ``slot`` empty of row (⌊times[i] / slot_s⌋ − first)
+    mod K (a table of K slots from first on, or a ring of the last K slots with first = 0).
+    hx, hy (M,): half sizes. A ray starting inside a box sees its far side.
     """
     dense = slot.shape[0] == 0
     for i in range(ox.shape[0]):
         dx, dy = math.cos(angles[i]), math.sin(angles[i])
         best = out[i]
-        k = math.floor(times[i] / slot_s) - first if dense else slot[i]
+        k = (math.floor(times[i] / slot_s) - first) % boxes.shape[0] if dense else slot[i]
         for j in others:
             c, s = boxes[k, j, 2], boxes[k, j, 3]
             wx, wy = ox[i] - boxes[k, j, 0], oy[i] - boxes[k, j, 1]

@@ -113,6 +113,7 @@ class SimRobot:
         self.wheel_angle_rad = [0.0, 0.0]  # cumulative wheel rotation (what encoders count), L/R
         self._segments: list[_Segment] = [_Segment(now, self._pose, 0.0, 0.0)]
         self._seg_t: list[float] = [now]
+        self._seg_rows: list[tuple[float, ...]] = [(now, *self._pose, 0.0, 0.0)]  # arcs_between
 
     # -- commands --------------------------------------------------------------
     def set_wheel_velocity(
@@ -193,7 +194,7 @@ class SimRobot:
             return None
         i = max(0, bisect.bisect_right(self._seg_t, t_first) - 1)
         j = max(0, bisect.bisect_right(self._seg_t, t_last) - 1)
-        return np.array([(s.t0, *s.pose0, s.v, s.w) for s in self._segments[i : j + 1]])
+        return np.array(self._seg_rows[i : j + 1])
 
     # -- internals -------------------------------------------------------------
     def _draw_actual(self) -> None:
@@ -215,12 +216,14 @@ class SimRobot:
         v, w = self.body_velocity
         self._segments.append(_Segment(self._t, self._pose, v, w))
         self._seg_t.append(self._t)
+        self._seg_rows.append((self._t, *self._pose, v, w))
         cutoff = self._t - self.history_s
         if len(self._seg_t) > 64 and self._seg_t[32] < cutoff:
             k = bisect.bisect_left(self._seg_t, cutoff) - 1
             if k > 0:
                 del self._segments[:k]
                 del self._seg_t[:k]
+                del self._seg_rows[:k]
 
     def _integrate(self, dt: float) -> None:
         if dt <= 0:
