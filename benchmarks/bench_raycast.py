@@ -181,7 +181,9 @@ def bench_map(name: str, args: argparse.Namespace, cache: Path) -> list[str]:
             before = caster.rays_marched
             caster.cast_poses(poses, angles)
             share = (caster.rays_marched - before) / n_rays
-            print(f"  {label}: {100 * share:.1f} % of the rays marched from their start")
+            print(
+                f"  {label}: {100 * share:.1f} % of the rays marched (the two bins did not settle them)"
+            )
     for (label, caster, build, cached), ts in zip(built, times, strict=True):
         t = float(np.median([w for w, _ in ts]))
         cpu = float(np.median([c for _, c in ts]))

@@ -62,6 +62,7 @@ def bench_casters(
     log: object, grid: OccupancyGrid, opts: ReplayOptions, args: argparse.Namespace
 ) -> None:
     rates: dict[str, list[float]] = {c: [] for c in args.casters}
+    rtfs: dict[str, list[float]] = {c: [] for c in args.casters}
     cpu_rates: dict[str, list[float]] = {c: [] for c in args.casters}
     summaries: dict[str, str] = {}
     for k in range(args.repeats):
@@ -77,6 +78,7 @@ def bench_casters(
             res = replay_log(log, grid, replace(opts, seed=k, ray_caster=caster), mark)  # type: ignore[arg-type]
             setup = time.perf_counter() - t - res.wall_time_s
             rates[caster].append(res.scans_per_s)
+            rtfs[caster].append(res.real_time_factor)
             cpu_rates[caster].append((res.scans_used - 1) / max(cpu_at[-1] - cpu_at[0], 1e-9))
             summaries[caster] = res.ray_caster
             print(
@@ -94,7 +96,7 @@ def bench_casters(
         wall = statistics.median(rates[caster])
         print(
             f"| {caster} | {wall:.1f} | {statistics.median(cpu_rates[caster]):.1f} | "
-            f"{wall * args.scan_period:.2f} | {summaries[caster]} |"
+            f"{statistics.median(rtfs[caster]):.2f} | {summaries[caster]} |"
         )
 
 
