@@ -140,8 +140,12 @@ def warm_ray_casting_cache() -> None:
     """
     from estimator.maps import builtin_map_path, load_map
     from estimator.raycast import make_ray_caster
+    from firmware_sim.lidar_kernels import warm_up
 
     make_ray_caster(load_map(builtin_map_path()), 3.5, "auto")  # what the service and replay use
+    # the emulated lidars' compiled kernels: on a fresh clone the first emulator to start would
+    # compile them (about 5 CPU-s) inside some test's wait for its "ready" line
+    warm_up()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
