@@ -32,7 +32,7 @@ import pytest
 import serial
 import zenoh
 from bridge_helpers import free_port
-from test_sim_e2e import Proc, procs
+from procs import Proc, procs
 from waiting import wait_for_sync
 
 from drivers.lds01 import PACKETS_PER_REVOLUTION, LDS01Codec, LDS01Packet

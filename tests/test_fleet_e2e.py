@@ -26,7 +26,7 @@ from typing import Any
 import pytest
 import zenoh
 from bridge_helpers import free_port
-from test_sim_e2e import Proc
+from procs import Proc
 from waiting import wait_for_sync
 
 from drivers.tb3_models import model_by_name

@@ -4,17 +4,16 @@ and the live view fed by all of them. One start-up shared by the tests (module f
 
 from __future__ import annotations
 
-import asyncio
 import json
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import aiohttp
 import pytest
 from bridge_helpers import free_port
-from test_sim_e2e import Proc
+from procs import Proc
+from view_helpers import read_until
 
 pytestmark = [pytest.mark.slow]
 BIN = Path(sys.executable).parent
@@ -48,21 +47,13 @@ def sim() -> Iterator[tuple[Proc, str]]:
         proc.stop(timeout=60)
 
 
-async def _read_until(ws: aiohttp.ClientWebSocketResponse, pred: Any, timeout: float) -> Any:
-    async with asyncio.timeout(timeout):
-        while True:
-            msg = json.loads((await ws.receive()).data)
-            if pred(msg):
-                return msg
-
-
 @pytest.mark.timeout(120)
 async def test_the_live_view_offers_every_robot_of_the_fleet(sim: tuple[Proc, str]) -> None:
     _, url = sim
     async with aiohttp.ClientSession() as session, session.ws_connect(url + "/ws") as ws:
-        await _read_until(ws, lambda m: m.get("robots") == NAMES, 60)
+        await read_until(ws, lambda m: m.get("robots") == NAMES, 60)
         seen: set[str] = set()
-        await _read_until(
+        await read_until(
             ws, lambda m: m["t"] == "pose" and (seen.add(m["ns"]) or seen == set(NAMES)), 60
         )
 

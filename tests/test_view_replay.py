@@ -17,24 +17,17 @@ from bridge.offline.replay import ReplayOptions, replay_log
 from bridge.view.replay_view import ReplayPacer, replay_views
 from tests.bridge_helpers import free_port
 from tests.test_replay import LASER, OPTS, _fields, room, synthetic_log
+from tests.view_helpers import read_until
 
 SPEED = 4.0
-
-
-async def _until(ws: aiohttp.ClientWebSocketResponse, pred: Any, timeout: float) -> Any:
-    async with asyncio.timeout(timeout):
-        while True:
-            msg = json.loads((await ws.receive()).data)
-            if pred(msg):
-                return msg
 
 
 async def _drive_the_page(url: str, pacer: ReplayPacer) -> dict[str, Any]:
     seen: dict[str, Any] = {}
     async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
-        hello = await _until(ws, lambda m: m["t"] == "hello", 10)
+        hello = await read_until(ws, lambda m: m["t"] == "hello", 10)
         seen["hello"] = hello
-        await _until(ws, lambda m: m["t"] == "pose", 20)
+        await read_until(ws, lambda m: m["t"] == "pose", 20)
         await ws.send_str(json.dumps({"t": "replay", "action": "pause"}))
         await asyncio.sleep(0.5)
         paused_at = pacer.done
@@ -45,13 +38,13 @@ async def _drive_the_page(url: str, pacer: ReplayPacer) -> dict[str, Any]:
         seen["stepped"] = pacer.done - paused_at
         # a dragged pose: garbage is refused, a good one is applied at the next scan
         await ws.send_str(json.dumps({"t": "initialpose", "ns": "tb3", "x": 1e9, "y": 0, "yaw": 0}))
-        seen["refused"] = (await _until(ws, lambda m: m["t"] == "refused", 5))["d"]
+        seen["refused"] = (await read_until(ws, lambda m: m["t"] == "refused", 5))["d"]
         await ws.send_str(
             json.dumps({"t": "initialpose", "ns": "tb3", "x": -1.0, "y": -0.8, "yaw": 0.2})
         )
         await ws.send_str(json.dumps({"t": "replay", "action": "play"}))
         await ws.send_str(json.dumps({"t": "replay", "action": "speed", "speed": SPEED}))
-        seen["status"] = await _until(ws, lambda m: m["t"] == "status", 10)
+        seen["status"] = await read_until(ws, lambda m: m["t"] == "status", 10)
     return seen
 
 

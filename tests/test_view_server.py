@@ -23,6 +23,7 @@ from bridge.view.feed import Feed
 from bridge.view.hub import ViewHub
 from estimator.maps import builtin_map_path, load_map
 from tests.bridge_helpers import free_port
+from tests.view_helpers import read_until
 
 
 class Recorder:
@@ -72,14 +73,6 @@ def _pose(seq: int) -> bytes:
     return payloads.encode_pose(time.time(), 0.01 * seq, 0.0, 0.0, np.zeros(36), seq)
 
 
-async def _read_until(ws: aiohttp.ClientWebSocketResponse, pred: Any, timeout: float) -> Any:
-    async with asyncio.timeout(timeout):
-        while True:
-            msg = json.loads((await ws.receive()).data)
-            if pred(msg):
-                return msg
-
-
 async def test_several_browsers_and_one_that_stops_reading(hub: Any) -> None:
     h, _, url = hub
     scan = payloads.encode_status({"filler": "x" * 200_000})  # big frames fill socket buffers
@@ -89,7 +82,7 @@ async def test_several_browsers_and_one_that_stops_reading(hub: Any) -> None:
         session.ws_connect(url + "/ws", max_msg_size=0) as stuck,
     ):
         for ws in (reader, stuck):
-            hello = await _read_until(ws, lambda m: m["t"] == "hello", 5)
+            hello = await read_until(ws, lambda m: m["t"] == "hello", 5)
             assert hello["robots"] == ["tb3"] and hello["map"]["width"] > 0
         # 400 big status frames and 400 poses: `stuck` never reads another byte
         for seq in range(1, 401):
@@ -97,9 +90,9 @@ async def test_several_browsers_and_one_that_stops_reading(hub: Any) -> None:
             h.call(h.feed.push, "tb3", "pose", _pose(seq))
             if seq % 50 == 0:
                 await asyncio.sleep(0.02)
-        last = await _read_until(reader, lambda m: m["t"] == "pose" and m["d"]["seq"] == 400, 20)
+        last = await read_until(reader, lambda m: m["t"] == "pose" and m["d"]["seq"] == 400, 20)
         assert last["ns"] == "tb3"  # the reading browser is up to date with the newest pose
-        stats = await _read_until(reader, lambda m: m["t"] == "view" and m["d"]["dropped"] > 0, 10)
+        stats = await read_until(reader, lambda m: m["t"] == "view" and m["d"]["dropped"] > 0, 10)
     clients = stats["d"]["clients"]
     assert len(clients) == 2
     assert all(c["queued"] <= 4 for c in clients)  # one slot per topic, never a backlog
@@ -114,7 +107,7 @@ async def test_several_browsers_and_one_that_stops_reading(hub: Any) -> None:
 async def test_commands_are_checked_and_teleop_needs_the_flag(hub: Any) -> None:
     h, recorder, url = hub
     async with aiohttp.ClientSession() as session, session.ws_connect(url + "/ws") as ws:
-        await _read_until(ws, lambda m: m["t"] == "hello", 5)
+        await read_until(ws, lambda m: m["t"] == "hello", 5)
         bad = [
             "not json",
             "[1, 2]",
@@ -128,10 +121,10 @@ async def test_commands_are_checked_and_teleop_needs_the_flag(hub: Any) -> None:
         refusals = []
         for text in bad:
             await ws.send_str(text)
-            refusals.append((await _read_until(ws, lambda m: m["t"] == "refused", 5))["d"])
+            refusals.append((await read_until(ws, lambda m: m["t"] == "refused", 5))["d"])
         await ws.send_str(json.dumps({"t": "initialpose", "ns": "tb3", "x": 1, "y": -2, "yaw": 3}))
         await ws.send_str(json.dumps({"t": "global", "ns": "tb3"}))
-        stats = await _read_until(ws, lambda m: m["t"] == "view" and m["d"]["commands_sent"], 5)
+        stats = await read_until(ws, lambda m: m["t"] == "view" and m["d"]["commands_sent"], 5)
     assert stats["d"]["commands_refused"] == len(bad)
     assert "start the bridge with --view-teleop" in refusals[5]
     assert "no robot 'tb9'" in refusals[2]
@@ -146,7 +139,7 @@ async def test_a_browser_that_goes_away_while_driving_stops_the_robot(hub: Any) 
     h, recorder, url = hub
     async with aiohttp.ClientSession() as session:
         async with session.ws_connect(url + "/ws") as ws:
-            await _read_until(ws, lambda m: m["t"] == "hello", 5)
+            await read_until(ws, lambda m: m["t"] == "hello", 5)
             await ws.send_str(
                 json.dumps({"t": "cmd_vel", "ns": "tb3", "linear": 0.1, "angular": 0.5})
             )
@@ -184,14 +177,14 @@ async def test_the_page_is_self_contained_and_the_map_is_a_png(hub: Any) -> None
 async def test_robots_come_and_go_with_their_liveliness_tokens(hub: Any) -> None:
     h, _, url = hub
     async with aiohttp.ClientSession() as session, session.ws_connect(url + "/ws") as ws:
-        await _read_until(ws, lambda m: m["t"] == "hello" and m["robots"] == ["tb3"], 5)
+        await read_until(ws, lambda m: m["t"] == "hello" and m["robots"] == ["tb3"], 5)
         h.call(h.feed.robot, "fleet/tb3_2", True)  # a second bridge's NS/alive/bridge appeared
-        await _read_until(ws, lambda m: m["t"] == "robots" and len(m["robots"]) == 2, 5)
+        await read_until(ws, lambda m: m["t"] == "robots" and len(m["robots"]) == 2, 5)
         h.call(h.feed.push, "fleet/tb3_2", "pose", _pose(7))
-        pose = await _read_until(ws, lambda m: m["t"] == "pose", 5)
+        pose = await read_until(ws, lambda m: m["t"] == "pose", 5)
         assert pose["ns"] == "fleet/tb3_2" and pose["d"]["seq"] == 7
         h.call(h.feed.robot, "fleet/tb3_2", False)  # its token went away
-        await _read_until(ws, lambda m: m["t"] == "robots" and m["robots"] == ["tb3"], 5)
+        await read_until(ws, lambda m: m["t"] == "robots" and m["robots"] == ["tb3"], 5)
 
 
 async def test_a_websocket_from_another_site_is_refused(hub: Any) -> None:
@@ -202,7 +195,7 @@ async def test_a_websocket_from_another_site_is_refused(hub: Any) -> None:
         assert refused.value.status == 403
         own = url.removeprefix("http://")
         async with session.ws_connect(url + "/ws", headers={"Origin": f"http://{own}"}) as ws:
-            await _read_until(ws, lambda m: m["t"] == "hello", 5)  # the page's own origin
+            await read_until(ws, lambda m: m["t"] == "hello", 5)  # the page's own origin
         stats = await (await session.get(url + "/stats.json")).json()
     assert "example.com" in stats["last_refusal"]
 

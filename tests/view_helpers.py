@@ -1,18 +1,23 @@
 """A live view with no bridge behind it, for the page and Foxglove tests: a
 :class:`~bridge.view.hub.ViewHub` on the TurtleBot3 World map that refuses every command,
-fed the payloads a bridge would publish by the test itself (``hub.call(...)``)."""
+fed the payloads a bridge would publish by the test itself (``hub.call(...)``); and
+:func:`read_until` for a test that talks to the page's WebSocket."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import asyncio
+import json
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
+
+import aiohttp
 
 from bridge.config import ViewSettings
 from bridge.view.hub import ViewHub
 from estimator.maps import builtin_map_path, load_map
 
-__all__ = ["NoCommands", "standalone_view"]
+__all__ = ["NoCommands", "read_until", "standalone_view"]
 
 
 class NoCommands:
@@ -44,3 +49,15 @@ def standalone_view(
         yield hub, lines
     finally:
         hub.stop()
+
+
+async def read_until(
+    ws: aiohttp.ClientWebSocketResponse, pred: Callable[[Any], object], timeout: float
+) -> Any:
+    """The first JSON message from the view's WebSocket for which ``pred`` holds (TimeoutError
+    after ``timeout`` s)."""
+    async with asyncio.timeout(timeout):
+        while True:
+            msg = json.loads((await ws.receive()).data)
+            if pred(msg):
+                return msg
