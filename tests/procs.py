@@ -103,6 +103,21 @@ class Proc:
                 )
             time.sleep(POLL_S)
 
+    def wait_paths(self, paths: list[Path], timeout: float = 60.0) -> None:
+        """Until every path exists (an emulator's links); AssertionError (with the output so
+        far) when the process ends first or time runs out."""
+        deadline = time.monotonic() + timeout
+        while not all(p.exists() for p in paths):
+            if not self.running() or time.monotonic() > deadline:
+                state = f"exited with {self.p.poll()}" if not self.running() else "timed out"
+                missing = [str(p) for p in paths if not p.exists()]
+                raise AssertionError(f"{missing} never appeared ({state}):\n{self.output()}")
+            time.sleep(POLL_S)
+
+    def text(self) -> str:
+        """Everything it printed so far."""
+        return "\n".join(self.lines)
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
         """Send ``sig`` (when still running), wait up to ``timeout`` s, then SIGKILL; reap,
         join the reader, close the pipe. The exit status (negative: killed by a signal)."""

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import dynamixel_sdk as sdk
 import pytest
-from waiting import wait_for_sync
+from procs import Proc
 
 from firmware_sim.__main__ import build_parser, config_from_args, main
 from firmware_sim.robot import WheelNoise
@@ -18,30 +18,8 @@ from firmware_sim.robot import WheelNoise
 pytestmark = pytest.mark.timeout(90)
 
 
-def start(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "firmware_sim", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
-def wait_for_links(paths: list[Path], proc: subprocess.Popen[str], timeout_s: float = 45.0) -> None:
-    """Until the emulator's links exist; fails at once when it exits first."""
-    try:
-        wait_for_sync(
-            lambda: all(p.exists() for p in paths) or proc.poll() is not None,
-            timeout_s,
-            f"the links {paths}",
-        )
-    except AssertionError:
-        proc.kill()
-        proc.communicate()
-        raise
-    if proc.poll() is not None:
-        out, err = proc.communicate()
-        pytest.fail(f"emulator exited early ({proc.returncode}): {out}{err}")
+def start(*args: str) -> Proc:
+    return Proc([sys.executable, "-m", "firmware_sim", *args])
 
 
 def sdk_ping(path: Path, id: int) -> tuple[int, int]:
@@ -59,7 +37,7 @@ def test_standalone_emulator_answers_the_sdk_and_removes_its_links_on_a_signal(
     tmp_path: Path, sig: signal.Signals
 ) -> None:
     opencr, motors = tmp_path / "tb3" / "opencr", tmp_path / "tb3" / "motors"
-    proc = start(
+    with start(
         "--opencr-link",
         str(opencr),
         "--motors-link",
@@ -68,20 +46,15 @@ def test_standalone_emulator_answers_the_sdk_and_removes_its_links_on_a_signal(
         "waffle",
         "--seed",
         "7",
-    )
-    try:
-        wait_for_links([opencr, motors], proc)
+    ) as proc:
+        proc.wait_paths([opencr, motors], 45)
         assert sdk_ping(opencr, 200) == (0x5000, sdk.COMM_SUCCESS)
         assert sdk_ping(motors, 1) == (1030, sdk.COMM_SUCCESS)  # Waffle: XM430-W210
         assert sdk_ping(motors, 2) == (1030, sdk.COMM_SUCCESS)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, err
+        code = proc.stop(sig, timeout=30)
+    assert code == 0, proc.output()
     assert not os.path.lexists(opencr) and not os.path.lexists(motors)
+    out = proc.text()
     assert "ready" in out and "stopped" in out and str(opencr) in out
 
 

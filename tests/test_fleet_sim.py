@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -25,6 +25,8 @@ import numpy as np
 import pytest
 import serial
 import zenoh
+from bridge_helpers import free_port
+from procs import Proc
 
 from drivers import lds01
 from firmware_sim.__main__ import main
@@ -57,15 +59,9 @@ ROOT = Path(__file__).resolve().parents[1]
 POSES = {"tb3_1": (-2.0, -0.5, 0.0), "tb3_2": (-1.0, -0.5, math.pi), "tb3_3": (1.5, 1.5, 0.0)}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @dataclass
 class FleetProcess:
-    proc: subprocess.Popen[str]
+    proc: Proc
     link_dir: Path
     endpoint: str
 
@@ -75,32 +71,18 @@ def fleet_process(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FleetPro
     link_dir = tmp_path_factory.mktemp("fleet")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     poses = ";".join(",".join(str(v) for v in p) for p in POSES.values())
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "firmware_sim", "--link-dir", str(link_dir), "--robots", "3",
-            f"--start-poses={poses}", "--lidar-noise", "off", "--seed", "3",
-            "--zenoh-listen", endpoint, "--zenoh-multicast", "off",
-        ],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    proc = Proc([
+        sys.executable, "-m", "firmware_sim", "--link-dir", str(link_dir), "--robots", "3",
+        f"--start-poses={poses}", "--lidar-noise", "off", "--seed", "3",
+        "--zenoh-listen", endpoint, "--zenoh-multicast", "off",
+    ])  # fmt: skip
     links = [link_dir / n / d for n in POSES for d in ("opencr", "lidar")]
-    deadline = time.monotonic() + 60.0
-    while not all(p.exists() for p in links):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            out, err = proc.communicate()
-            pytest.fail(f"fleet emulator never got ready ({proc.returncode}): {out}{err}")
-        time.sleep(0.05)
     try:
+        proc.wait_paths(links, 60)
         yield FleetProcess(proc, link_dir, endpoint)
     finally:
-        proc.terminate()
-        try:
-            proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-        assert not any(p.exists() for p in links), "links left behind"
+        proc.stop(signal.SIGTERM, timeout=30)
+    assert not any(p.exists() for p in links), "links left behind"
 
 
 def open_opencr(path: Path) -> tuple[sdk.PortHandler, sdk.PacketHandler]:
@@ -420,25 +402,18 @@ def test_names_and_seeds() -> None:
 @pytest.mark.timeout(120)
 def test_motors_and_can_per_robot_and_a_clean_stop(tmp_path: Path) -> None:
     link_dir = tmp_path / "fleet"
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "firmware_sim", "--link-dir", str(link_dir),
-            "--robot-names", "alpha,beta", "--robot-models", "burger,waffle", "--motors",
-            "--can", "socketcand:127.0.0.1:0", "--seed", "5",
-        ],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
+    argv = [
+        sys.executable, "-m", "firmware_sim", "--link-dir", str(link_dir),
+        "--robot-names", "alpha,beta", "--robot-models", "burger,waffle", "--motors",
+        "--can", "socketcand:127.0.0.1:0", "--seed", "5",
+    ]  # fmt: skip
+    with Proc(argv) as proc:
         files = [
             link_dir / n / d
             for n in ("alpha", "beta")
             for d in ("opencr", "lidar", "motors", "can")
         ]
-        deadline = time.monotonic() + 60.0
-        while not all(p.exists() for p in files):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "links never appeared"
-            time.sleep(0.05)
+        proc.wait_paths(files, 60)
         ports = set()
         for name, motor_model in (("alpha", 1060), ("beta", 1030)):  # XL430-W250 / XM430-W210
             port, packets = open_opencr(link_dir / name / "motors")
@@ -452,12 +427,7 @@ def test_motors_and_can_per_robot_and_a_clean_stop(tmp_path: Path) -> None:
             with socket.create_connection((host, int(port_number)), timeout=10) as s:
                 assert s.recv(64).startswith(b"< hi >")  # a socketcand server greets
         assert len(ports) == 2  # one bus per robot
-        proc.terminate()
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, err
+        code = proc.stop(signal.SIGTERM, timeout=30)
+    assert code == 0, proc.output()
     assert link_dir.exists() and not any(link_dir.iterdir())  # robot dirs and links gone
-    assert "alpha burger at" in out and "beta waffle at" in out
+    assert "alpha burger at" in proc.text() and "beta waffle at" in proc.text()
