@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fake_clock import FakeClock
 from waiting import wait_for
 
 from drivers.health import (
@@ -27,14 +28,6 @@ from drivers.velocity import DEADMAN_TIMEOUT_S
 from firmware_sim.pty import PtyDevice
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 def test_backoff_doubles_to_its_limit_and_resets() -> None:
     b = Backoff(0.2, 2.0)
     assert [b.next() for _ in range(6)] == [0.2, 0.4, 0.8, 1.6, 2.0, 2.0]
@@ -47,7 +40,7 @@ def test_backoff_doubles_to_its_limit_and_resets() -> None:
 
 
 def test_backoff_finds_a_returning_device_within_half_a_second_then_slows_down() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     b = Backoff(clock=clock)  # the defaults: the reconnection policy of drivers/health.py
     waits = []
     while clock.now < 100.0 + BACKOFF_PATIENT_S + 10.0:  # a device gone for 40 s
@@ -70,7 +63,7 @@ def looking(clock: FakeClock, rate: RateEstimator, seconds: float, step: float =
 
 
 def test_rate_is_exact_while_steady_then_decays_and_is_zero_once_stalled() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     rate = RateEstimator(clock=clock)
     assert rate.rate_hz() == 0.0 and not rate.stalled() and rate.silence_s() is None
     rate.start()
@@ -94,7 +87,7 @@ def test_rate_is_exact_while_steady_then_decays_and_is_zero_once_stalled() -> No
 
 
 def test_a_session_that_never_delivers_is_stalled_from_its_start() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     rate = RateEstimator(clock=clock)
     looking(clock, rate, 1.0)
     assert not rate.stalled()  # not armed: no session yet
@@ -108,7 +101,7 @@ def test_a_session_that_never_delivers_is_stalled_from_its_start() -> None:
 def test_time_our_process_did_not_run_is_not_the_devices_silence() -> None:
     """A 2 s gap between two looks (the process starved) counts as MAX_LOOK_GAP_S only: the
     device is not stalled for it; a device silent while the driver runs still is."""
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     rate = RateEstimator(clock=clock)
     rate.start()
     rate.tick()
@@ -187,7 +180,7 @@ async def test_a_connected_but_silent_lidar_shows_rate_zero_and_stalled_within_1
 
 def test_without_a_look_cap_the_silence_is_the_wall_clocks() -> None:
     """For a consumer with no cycle of its own (the service's pose rate)."""
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     rate = RateEstimator(max_look_gap_s=None, clock=clock)
     rate.start()
     for _ in range(10):

@@ -13,6 +13,7 @@ import time
 from typing import Any
 
 import pytest
+from fake_clock import FakeClock
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -26,13 +27,6 @@ from firmware_sim.robot import SimRobot
 TICKS_PER_M = 4096 / (2 * math.pi * 0.033)
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1_700_000_000.0
-
-    def __call__(self) -> float:
-        return self.t
-
 
 class Node:
     """The host side as turtlebot3_node behaves: a 10 Hz heartbeat while the firmware runs."""
@@ -45,7 +39,7 @@ class Node:
     def run(self, seconds: float, heartbeat: bool = True) -> None:
         """Advance the fake clock in 20 ms firmware steps, writing the heartbeat every 100 ms."""
         for _ in range(round(seconds / 0.02)):
-            self.clock.t += 0.02
+            self.clock.now += 0.02
             self.steps += 1
             if heartbeat and self.steps % 5 == 0:
                 self.counter = (self.counter + 1) % 256
@@ -54,7 +48,7 @@ class Node:
 
 
 def make_board(model: str = "burger") -> tuple[OpenCRSim, SimRobot, Node]:
-    clock = FakeClock()
+    clock = FakeClock(1_700_000_000.0)
     robot = SimRobot(MODELS[model], (0.0, 0.0, 0.0), clock=clock)
     board = OpenCRSim(robot)
     return board, robot, Node(board, clock)
@@ -218,11 +212,11 @@ def test_encoders_advance_at_the_commanded_rate_and_the_robot_follows() -> None:
     p0 = (board.get("present_position_left"), board.get("present_position_right"))
     assert request(board, cmd_vel(0.10, 0.0)) is not None
     node.run(0.02)
-    t0 = node.clock.t
+    t0 = node.clock.now
     a = (board.get("present_position_left"), board.get("present_position_right"))
     node.run(2.0)
     b = (board.get("present_position_left"), board.get("present_position_right"))
-    rate = [(b[k] - a[k]) / (node.clock.t - t0) for k in range(2)]  # type: ignore[operator]
+    rate = [(b[k] - a[k]) / (node.clock.now - t0) for k in range(2)]  # type: ignore[operator]
     # 126 units x 0.229 rpm = 1969.7 ticks/s; the spec's 1976 is the unquantised figure
     for r in rate:
         assert r == pytest.approx(126 * 0.229 / 60 * 4096, rel=2e-3)
@@ -262,7 +256,7 @@ def test_heartbeat_watchdog_zeroes_cmd_vel_and_does_not_resume_by_itself() -> No
 
 
 def test_imu_reports_the_true_yaw_rate_and_yaw_since_power_up() -> None:
-    clock = FakeClock()
+    clock = FakeClock(1_700_000_000.0)
     robot = SimRobot(MODELS["waffle"], (1.0, 2.0, 0.7), clock=clock)
     board = OpenCRSim(robot)
     node = Node(board, clock)
@@ -283,7 +277,7 @@ def test_battery_drains_slowly_and_percentage_follows_the_firmware_map() -> None
     assert battery.voltage(0) == 12.0 and battery.voltage(3600) == pytest.approx(11.7)
     assert Battery.percentage(10.5) == 0.0 and Battery.percentage(12.3) == pytest.approx(100.0)
     board, _, node = make_board()
-    node.clock.t += 3600
+    node.clock.now += 3600
     board.step()
     assert board.get("battery_voltage") == 1170 and board.get("battery_percentage") == 6666
 
@@ -376,7 +370,7 @@ def test_the_board_never_crashes_and_still_answers_a_ping(chunks: list[bytes]) -
     board, _, node = make_board()
     for chunk in chunks:
         board.feed(chunk)
-        node.clock.t += 0.003
+        node.clock.now += 0.003
         board.step()
     # a silence on the line longer than the byte gap, then a ping
     reply = P.decode_packet(board.slave.feed(P.ping(board.slave.id), now=time.monotonic() + 1.0)[0])

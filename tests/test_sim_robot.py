@@ -6,30 +6,23 @@ import math
 
 import numpy as np
 import pytest
+from fake_clock import FakeClock
 
 from drivers.tb3_models import MODELS
 from firmware_sim.robot import SimRobot, WheelNoise
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def test_straight_line_and_circle_are_exact_without_noise() -> None:
     clock = FakeClock()
     robot = SimRobot(MODELS["burger"], clock=clock)
     robot.set_body_velocity(0.1, 0.0)
-    robot.advance(clock.t + 2.0)
+    robot.advance(clock.now + 2.0)
     x, y, yaw = robot.pose
     assert x == pytest.approx(0.2, abs=1e-9) and y == pytest.approx(0.0, abs=1e-12)
     # a full circle of radius 0.5 m returns to the start
     robot2 = SimRobot(MODELS["burger"], clock=clock)
     robot2.set_body_velocity(0.1, 0.2)
-    robot2.advance(clock.t + 2 * math.pi / 0.2)
+    robot2.advance(clock.now + 2 * math.pi / 0.2)
     x, y, yaw = robot2.pose
     assert math.hypot(x, y) < 1e-9 and abs(yaw) < 1e-9
 
@@ -37,7 +30,7 @@ def test_straight_line_and_circle_are_exact_without_noise() -> None:
 def test_pose_at_interpolates_along_the_arc() -> None:
     clock = FakeClock()
     robot = SimRobot(MODELS["burger"], clock=clock)
-    t0 = clock.t
+    t0 = clock.now
     robot.set_body_velocity(0.2, 0.0)
     robot.advance(t0 + 1.0)
     assert robot.pose_at(t0 + 0.5)[0] == pytest.approx(0.1, abs=1e-9)
@@ -48,7 +41,7 @@ def test_right_wheel_faster_turns_left() -> None:
     clock = FakeClock()
     robot = SimRobot(MODELS["burger"], clock=clock)
     robot.set_wheel_velocity(1.0, 2.0)
-    robot.advance(clock.t + 0.5)
+    robot.advance(clock.now + 0.5)
     assert robot.pose[2] > 0 and robot.pose[1] > 0
 
 
@@ -59,7 +52,7 @@ def test_wheel_noise_has_the_seed_standard_deviation() -> None:
     robot.set_wheel_velocity(3.0, 3.0)
     left, right = [], []
     for k in range(1, 4001):
-        robot.advance(clock.t + k * 0.02 - 0.01)
+        robot.advance(clock.now + k * 0.02 - 0.01)
         ul, ur = robot.ground_wheel_velocity_rad_s
         left.append(ul)
         right.append(ur)
@@ -77,7 +70,7 @@ def test_encoders_count_the_commanded_rotation_and_noise_moves_the_truth() -> No
         clock=clock,
     )
     robot.set_wheel_velocity(2.0, 2.0)
-    robot.advance(clock.t + 10.0)
+    robot.advance(clock.now + 10.0)
     assert robot.wheel_angle_rad == pytest.approx([20.0, 20.0])
     assert robot.wheel_velocity_rad_s == (2.0, 2.0)
     x, y, yaw = robot.pose

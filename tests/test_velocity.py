@@ -5,17 +5,10 @@ from __future__ import annotations
 import math
 
 import pytest
+from fake_clock import FakeClock
 
 from drivers.tb3_models import MODELS
 from drivers.velocity import DEADMAN_TIMEOUT_S, VelocityCommand
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 def test_clamps_to_the_model_limits() -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from fake_clock import FakeClock
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,20 +18,12 @@ from firmware_sim.robot import SimRobot
 from firmware_sim.xl430_sim import MotorBus, MotorBusPort, WheelMotors, XL430Sim
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1_700_000_000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
 def i32(value: int) -> bytes:
     return value.to_bytes(4, "little", signed=True)
 
 
 def make_bus(model: str = "burger") -> tuple[MotorBusPort, WheelMotors, SimRobot, FakeClock]:
-    clock = FakeClock()
+    clock = FakeClock(1_700_000_000.0)
     robot = SimRobot(MODELS[model], clock=clock)
     wheels = WheelMotors(robot, seed=3)
     return MotorBusPort(MotorBus(wheels)), wheels, robot, clock
@@ -162,11 +155,11 @@ def test_velocity_mode_drives_both_wheels_forward_and_both_encoders_count_up() -
     }
     # goal given while torque is off: nothing moves
     port.transact(P.sync_write(104, 4, {1: i32(100), 2: i32(100)}))
-    clock.t += 1.0
+    clock.now += 1.0
     wheels.update()
     assert robot.pose[0] == robot.pose[1] == 0.0
     port.transact(P.sync_write(64, 1, {1: b"\x01", 2: b"\x01"}))
-    clock.t += 2.0
+    clock.now += 2.0
     wheels.update()
     replies = {
         r.id: int.from_bytes(r.data, "little", signed=True)
@@ -186,7 +179,7 @@ def test_velocity_mode_drives_both_wheels_forward_and_both_encoders_count_up() -
     # torque off: the wheels stop at once
     port.transact(P.write(2, 64, b"\x00"))
     x = robot.pose[0]
-    clock.t += 1.0
+    clock.now += 1.0
     wheels.update()
     # only the left wheel turned: the robot pivoted about the right wheel, yawing right
     assert robot.pose[2] == pytest.approx(-100 * 0.229 * 2 * math.pi / 60 * 0.033 / 0.160, rel=1e-9)
@@ -199,10 +192,10 @@ def test_profile_acceleration_ramps_the_speed() -> None:
     port.transact(P.write(1, 64, b"\x01"))
     port.transact(P.write(1, 104, i32(200)))
     # 10 x 214.577 rev/min² = 35.8 rpm/s = 156 units/s: a quarter second later, ~39 units
-    clock.t += 0.25
+    clock.now += 0.25
     wheels.update()
     assert wheels.left.velocity_raw == pytest.approx(10 * 214.577 / 60 / 0.229 * 0.25, rel=1e-6)
-    clock.t += 2.0
+    clock.now += 2.0
     wheels.update()
     assert wheels.left.velocity_raw == 200.0
 
@@ -210,6 +203,6 @@ def test_profile_acceleration_ramps_the_speed() -> None:
 def test_int32_position_wraps_around() -> None:
     port, wheels, robot, clock = make_bus()
     robot.wheel_angle_rad[0] = (2**31 - 10) * 2 * math.pi / 4096
-    wheels.update(clock.t, changed=True)
+    wheels.update(clock.now, changed=True)
     assert wheels.left.get("present_position") < 0  # wrapped past INT32_MAX
     assert XL430_ITEMS["present_position"].size == 4
