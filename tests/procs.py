@@ -29,6 +29,11 @@ __all__ = ["Proc", "procs"]
 POLL_S = 0.05
 
 
+# A process's start-up line: python, numpy, numba's cached kernels and Zenoh load in 2-3 CPU-s,
+# which beside two CPU-burning processes and other work (load 8) took 20 s of wall time for
+# firmware_sim. This bounds the start, not anything the tests measure.
+START_TIMEOUT_S = 60.0
+
 class Proc:
     """``argv`` started with its output read line by line into :attr:`lines` (newlines
     stripped). ``output="stdout"``: stdout and stderr together; ``"stderr"``: stderr only,
@@ -76,12 +81,12 @@ class Proc:
         """The last ``last`` lines, for a failure message."""
         return "\n".join(self.lines[-last:])
 
-    def wait_line(self, needle: str, timeout: float = 30.0) -> str:
+    def wait_line(self, needle: str, timeout: float = START_TIMEOUT_S) -> str:
         """The first line containing ``needle``, waiting up to ``timeout`` s for it;
         AssertionError (with the output so far) when the process ends or time runs out."""
         return self.wait_match(re.escape(needle), timeout).string
 
-    def wait_match(self, pattern: str, timeout: float = 30.0) -> re.Match[str]:
+    def wait_match(self, pattern: str, timeout: float = START_TIMEOUT_S) -> re.Match[str]:
         """:meth:`wait_line` for a regular expression: its first match in a line."""
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
