@@ -34,6 +34,7 @@ POLL_S = 0.05
 # firmware_sim. This bounds the start, not anything the tests measure.
 START_TIMEOUT_S = 60.0
 
+
 class Proc:
     """``argv`` started with its output read line by line into :attr:`lines` (newlines
     stripped). ``output="stdout"``: stdout and stderr together; ``"stderr"``: stderr only,
