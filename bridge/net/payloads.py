@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+import orjson
 
 from tb3_common.angles import wrap_angle
 from tb3_common.zenoh_shared import encode_ground_truth
@@ -173,7 +174,10 @@ def normalize_angle(a: float) -> float:
 
 
 def _dumps(doc: Mapping[str, Any]) -> bytes:
-    return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+    # orjson (README, "Libraries"): compact UTF-8 JSON with the shortest round-trip form of
+    # every float, as json.dumps writes them; float64 numpy arrays go out without a tolist,
+    # their NaN and infinities as null
+    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _num(v: float, digits: int | None = None) -> float | None:
@@ -184,14 +188,12 @@ def _num(v: float, digits: int | None = None) -> float | None:
     return round(f, digits) if digits is not None else f
 
 
-def _num_list(values: Any, digits: int | None = None) -> list[float | None]:
-    arr = np.asarray(values, dtype=np.float64).ravel()
+def _num_list(values: Any, digits: int | None = None) -> np.ndarray:
+    """A flat float64 array for :func:`_dumps` (rounded to ``digits``; NaN and inf go out as null)."""
+    arr = np.ascontiguousarray(values, dtype=np.float64).ravel()
     if digits is not None:
         arr = np.round(arr, digits)
-    items: list[Any] = arr.tolist()
-    if np.isfinite(arr).all():
-        return items
-    return [v if v is not None and math.isfinite(v) else None for v in items]
+    return arr
 
 
 def encode_pose(
@@ -290,10 +292,9 @@ def thin_particles(
     return particles, weights
 
 
-def _rows(arr: np.ndarray, digits: int) -> list[list[float | None]]:
-    if np.isfinite(arr).all():
-        return np.round(arr, digits).tolist()  # type: ignore[no-any-return]
-    return [_num_list(row, digits) for row in arr]
+def _rows(arr: np.ndarray, digits: int) -> np.ndarray:
+    """A C-ordered float64 (N, 3) array rounded to ``digits``, written as rows by :func:`_dumps`."""
+    return np.round(np.ascontiguousarray(arr, dtype=np.float64), digits)
 
 
 def encode_particles(
