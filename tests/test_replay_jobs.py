@@ -66,8 +66,13 @@ def test_jobs_in_processes_give_the_poses_of_one_replay_each() -> None:
     specs = job_specs([0, 1], parse_vary(["particles=150,250"]))
     stream = io.StringIO()
     progress = JobsProgress(specs, stream, every_s=0.0)
-    results = run_jobs(log, grid, base, specs, jobs=2, progress=progress)
+    finished: list[int] = []  # handed over as each job ends, before run_jobs returns
+    results = run_jobs(
+        log, grid, base, specs, jobs=2, progress=progress,
+        on_done=lambda r: finished.append(r.spec.index),
+    )  # fmt: skip
     assert [r.spec for r in results] == specs and all(r.error == "" for r in results)
+    assert sorted(finished) == [0, 1, 2, 3]
     for r in results:
         alone = replay_log(log, grid, r.spec.options(base))
         assert r.result is not None and r.result.particles == r.spec.settings[0][1]

@@ -21,7 +21,7 @@ import os
 import queue
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
@@ -262,25 +262,27 @@ def run_jobs(
     specs: Sequence[JobSpec],
     jobs: int,
     progress: JobsProgress | None = None,
+    on_done: Callable[[JobResult], None] | None = None,
 ) -> list[JobResult]:
     """Run every job, ``jobs`` at a time in forked worker processes (in this process when
-    jobs is 1); results in the order of specs. The ray caster is built first, once."""
+    jobs is 1); results in the order of specs. The ray caster is built first, once.
+    on_done: called in this process with each job's result as soon as it is there (so a
+    study stopped half-way keeps the jobs that finished)."""
     if jobs < 1:
         raise ValueError(f"--jobs must be ≥ 1, not {jobs}")
     _prepare_caster(log, grid, base)
     if jobs == 1 or len(specs) == 1 or "fork" not in multiprocessing.get_all_start_methods():
-        return _run_here(log, grid, base, specs, progress)
+        return _run_here(log, grid, base, specs, progress, on_done)
     ctx = multiprocessing.get_context("fork")
     messages = ctx.Queue()
     _SHARED.update(log=log, grid=grid, base=base, queue=messages)
     try:
         with ProcessPoolExecutor(max_workers=min(jobs, len(specs)), mp_context=ctx) as pool:
             futures = [pool.submit(_worker, spec) for spec in specs]
-            _follow(futures, messages, progress)
-            outcomes = [_outcome(f) for f in futures]
+            results = _follow(specs, futures, messages, progress, on_done)
     finally:
         _SHARED.clear()
-    return [JobResult(spec, res, err) for spec, (res, err) in zip(specs, outcomes, strict=True)]
+    return results
 
 
 def _outcome(future: Future[Any]) -> tuple[ReplayResult | None, str]:
@@ -310,6 +312,7 @@ def _run_here(
     base: ReplayOptions,
     specs: Sequence[JobSpec],
     progress: JobsProgress | None,
+    on_done: Callable[[JobResult], None] | None,
 ) -> list[JobResult]:
     out = []
     for spec in specs:
@@ -318,12 +321,27 @@ def _run_here(
             out.append(JobResult(spec, replay_log(log, grid, spec.options(base), bar)))
         except ReplayError as exc:
             out.append(JobResult(spec, None, str(exc)))
+        if on_done is not None:
+            on_done(out[-1])
     return out
 
 
-def _follow(futures: list[Future[Any]], messages: Any, progress: JobsProgress | None) -> None:
-    """Read the workers' progress until every job is done; redraw the line."""
-    while not all(f.done() for f in futures):
+def _follow(
+    specs: Sequence[JobSpec],
+    futures: list[Future[Any]],
+    messages: Any,
+    progress: JobsProgress | None,
+    on_done: Callable[[JobResult], None] | None,
+) -> list[JobResult]:
+    """Read the workers' progress until every job is done, redraw the line, hand each
+    finished job to on_done; the results in the order of specs."""
+    results: dict[int, JobResult] = {}
+    while len(results) < len(futures):
+        for index, f in enumerate(futures):
+            if index not in results and f.done():
+                results[index] = JobResult(specs[index], *_outcome(f))
+                if on_done is not None:
+                    on_done(results[index])
         try:
             index, done, total, _ = messages.get(timeout=0.2)
         except queue.Empty:
@@ -336,6 +354,7 @@ def _follow(futures: list[Future[Any]], messages: Any, progress: JobsProgress | 
             if index not in progress.finished:
                 progress.update(index, 1, 1)
         progress.draw(force=True)
+    return [results[i] for i in range(len(futures))]
 
 
 def with_relations(
@@ -378,16 +397,20 @@ def run_study(
     jobs = min(study.jobs, len(specs))
     print(f"study: {len(specs)} jobs ({', '.join(s.label for s in specs[:6])}"
           f"{', …' if len(specs) > 6 else ''}), {jobs} at a time")  # fmt: skip
+    out = study.out
+
+    def write(r: JobResult) -> None:
+        if r.result is not None and out is not None:
+            path = job_out_path(out, r.spec)
+            write_poses_csv(path, r.result.track)
+            print(f"wrote {path} ({len(r.result.track)} poses)", flush=True)
+
     t0 = time.perf_counter()
-    results = run_jobs(log, grid, base, specs, jobs, None if quiet else JobsProgress(specs))
+    progress = None if quiet else JobsProgress(specs)
+    results = run_jobs(log, grid, base, specs, jobs, progress, on_done=write)
     wall = time.perf_counter() - t0
     if relations is not None:
         results = with_relations(results, relations)
-    for r in results:
-        if r.result is not None and study.out is not None:
-            path = job_out_path(study.out, r.spec)
-            write_poses_csv(path, r.result.track)
-            print(f"wrote {path} ({len(r.result.track)} poses)")
     ok = [r for r in results if r.result is not None]
     if ok:
         print(f"ray caster: {ok[0].result.ray_caster}")  # type: ignore[union-attr]
