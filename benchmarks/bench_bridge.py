@@ -1,7 +1,7 @@
 """The bridge at real time: pose latency percentiles and the bridge process's CPU use.
 
     .venv/bin/python benchmarks/bench_bridge.py [--seconds 60] [--particles N] [--ros2 off|bridge|rmw_zenoh]
-        [--gil-ms 5,0.5 --rounds 3]
+        [--gil-ms 5,0.5 --rounds 3] [--trees /tmp/old-checkout,. --rounds 3]
 
 Two processes, as with a real robot: ``python -m firmware_sim`` (OpenCR + LDS-01 on PTYs, the
 TurtleBot3 World geometry) and ``tb3-bridge run`` against its links. This script drives the
@@ -10,6 +10,10 @@ every revolution is a full MCL update, and reads the bridge's own measurements f
 ``NS/status``: the latency from a revolution's last byte to its pose on Zenoh, and the
 estimator's update time. CPU: the bridge process's user+system time over the measured window
 (/proc), as a share of one core. Prints the machine, the command, and the figures.
+
+``--trees A,B`` runs the bridge (and the emulator) from each source tree in turns through
+PYTHONPATH, with this venv: a before/after of a change in one run, e.g. with an old commit
+checked out by ``git worktree add --detach /tmp/before COMMIT`` (``.`` is this tree).
 """
 
 from __future__ import annotations
@@ -73,29 +77,41 @@ def main() -> None:
         help="comma-separated GIL switch intervals (ms) for the bridge, run in turns "
         "(TB3_GIL_SWITCH_INTERVAL_MS; default: the bridge's own, bridge/service/app.py)",
     )
-    ap.add_argument("--rounds", type=int, default=1, help="turns over --gil-ms (default 1)")
+    ap.add_argument(
+        "--trees",
+        default="",
+        help="comma-separated source trees to run the bridge from, in turns (PYTHONPATH; "
+        "default: the installed one)",
+    )
+    ap.add_argument(
+        "--rounds", type=int, default=1, help="turns over --gil-ms / --trees (default 1)"
+    )
     args = ap.parse_args()
     print(machine_line(python=True))
-    values = [v for v in args.gil_ms.split(",") if v] or [""]
-    rows: dict[str, list[dict[str, float]]] = {v: [] for v in values}
+    gils = [v for v in args.gil_ms.split(",") if v] or [""]
+    trees = [v for v in args.trees.split(",") if v] or [""]
+    turns = [(g, t) for t in trees for g in gils]
+    rows: dict[tuple[str, str], list[dict[str, float]]] = {v: [] for v in turns}
+    many = len(turns) > 1 or args.rounds > 1
     for _ in range(args.rounds):
-        for v in values:
-            if len(values) > 1 or args.rounds > 1:
+        for g, t in turns:
+            if many:
                 print(
-                    f"\n--- GIL switch interval {v or 'default'} ms, load {os.getloadavg()[0]:.1f}"
+                    f"\n--- GIL switch interval {g or 'default'} ms, tree {t or 'installed'}, "
+                    f"load {os.getloadavg()[0]:.1f}"
                 )
-            rows[v].append(run_once(args, v))
-    if len(values) > 1 or args.rounds > 1:
-        print("\nmedians over the rounds (GIL ms: rate Hz, latency p50 / p99 ms, CPU %):")
-        for v, rs in rows.items():
+            rows[(g, t)].append(run_once(args, g, t))
+    if many:
+        print("\nmedians over the rounds (GIL ms, tree: rate Hz, latency p50 / p99 ms, CPU %):")
+        for (g, t), rs in rows.items():
             med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
             print(
-                f"  {v or 'default':>7}: {med['rate']:.2f} Hz, {med['p50']:.1f} / {med['p99']:.1f} ms, "
-                f"{med['cpu']:.0f} %"
+                f"  {g or 'default':>7}, {t or 'installed'}: {med['rate']:.2f} Hz, "
+                f"{med['p50']:.1f} / {med['p99']:.1f} ms, {med['cpu']:.1f} %"
             )
 
 
-def run_once(args: argparse.Namespace, gil_ms: str) -> dict[str, float]:
+def run_once(args: argparse.Namespace, gil_ms: str, tree: str = "") -> dict[str, float]:
     links = Path(tempfile.mkdtemp(prefix="tb3-bench-"))
     fw_port, br_port = free_port(), free_port()
     firmware = [
@@ -131,7 +147,14 @@ def run_once(args: argparse.Namespace, gil_ms: str) -> dict[str, float]:
         bridge += ["--particles", str(args.particles)]
     print(f"command: {shlex.join(firmware)}")
     print(f"         {shlex.join(bridge)}")
-    fw = subprocess.Popen(firmware, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    code = {"PYTHONPATH": str(Path(tree).resolve())} if tree else {}
+    fw = subprocess.Popen(
+        firmware,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, **code},
+    )
     br = None
     session = None
     try:
@@ -139,7 +162,7 @@ def run_once(args: argparse.Namespace, gil_ms: str) -> dict[str, float]:
         for line in fw.stdout:
             if "ready" in line:
                 break
-        env = {**os.environ, **({"TB3_GIL_SWITCH_INTERVAL_MS": gil_ms} if gil_ms else {})}
+        env = {**os.environ, **code, **({"TB3_GIL_SWITCH_INTERVAL_MS": gil_ms} if gil_ms else {})}
         br = subprocess.Popen(bridge, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         conf = {
             "mode": "peer",
@@ -200,8 +223,8 @@ def run_once(args: argparse.Namespace, gil_ms: str) -> dict[str, float]:
         print(f"estimator update: median {upd['p50']} ms, p95 {upd['p95']} ms")
         shares.sort()
         print(
-            f"bridge CPU: median {100 * shares[len(shares) // 2]:.0f} % of one core over {len(shares)} slices "
-            f"of 10 s (min {100 * shares[0]:.0f} %, max {100 * shares[-1]:.0f} %)"
+            f"bridge CPU: median {100 * shares[len(shares) // 2]:.1f} % of one core over {len(shares)} slices "
+            f"of 10 s (min {100 * shares[0]:.1f} %, max {100 * shares[-1]:.1f} %)"
         )
         return {
             "rate": rate,

@@ -103,7 +103,15 @@ class SerialLink:
         self.path = path
         self.counters = LinkCounters()
         self._buffer = bytearray()
-        self._data_ready = asyncio.Event()
+        # one reader waits at a time, on a future that data (or the port's end) resolves; its
+        # timeout is a loop timer kept across reads and only pushed on (see read)
+        self._waiter: asyncio.Future[None] | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._deadline = 0.0
+        # a consumer (set_consumer) takes the bytes in the transport's callback as they
+        # arrive; its failure is raised by the next read
+        self._consumer: Callable[[bytes], None] | None = None
+        self._consumer_exc: Exception | None = None
         self._closed_exc: SerialLinkError | None = None
         self._transport: asyncio.Transport | None = None
         self._closing_transport: asyncio.Transport | None = None
@@ -114,13 +122,38 @@ class SerialLink:
         self.counters.bytes_in += len(data)
         if self.tap is not None:
             self.tap("rx", time.time(), data)
+        consumer = self._consumer
+        if consumer is not None:
+            try:
+                consumer(data)
+            except Exception as exc:  # surfaces in the reader's task, as if it had parsed them
+                self._consumer, self._consumer_exc = None, exc
+                self._wake()
+            return
         self._buffer += data
-        self._data_ready.set()
+        self._wake()
 
     def _on_lost(self, exc: Exception | None) -> None:
         reason = f": {exc}" if exc else ""
         self._closed_exc = PortClosedError(f"{self.path}: serial port closed{reason}")
-        self._data_ready.set()
+        self._wake()
+
+    def _wake(self) -> None:
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+    def _on_timer(self) -> None:
+        """The read timer: time out the waiting read at its deadline, or move on to it."""
+        self._timer = None
+        waiter = self._waiter
+        if waiter is None or waiter.done():
+            return
+        loop = waiter.get_loop()
+        if loop.time() >= self._deadline:
+            waiter.set_result(None)
+        else:
+            self._timer = loop.call_at(self._deadline, self._on_timer)
 
     # -- public API ----------------------------------------------------------
     @property
@@ -134,18 +167,54 @@ class SerialLink:
         and its buffered bytes have been handed out.
         """
         if not self._buffer:
-            if self._closed_exc is not None:
-                raise self._closed_exc
-            self._data_ready.clear()
-            try:
-                await asyncio.wait_for(self._data_ready.wait(), timeout)
-            except TimeoutError:
+            self._raise_pending()
+            await self._wait(timeout)
+            if not self._buffer:
+                self._raise_pending()
                 return b""
-            if not self._buffer and self._closed_exc is not None:
-                raise self._closed_exc
         data = bytes(self._buffer)
         self._buffer.clear()
         return data
+
+    def set_consumer(self, consumer: Callable[[bytes], None] | None) -> None:
+        """Hand every chunk to ``consumer`` in the transport's callback, as it arrives (what
+        was buffered first), instead of buffering it for :meth:`read`: no task wakes up per
+        chunk. :meth:`read` then only waits (returning ``b""``) and raises when the port
+        closes or ``consumer`` raised (the exception itself; the consumer is dropped)."""
+        self._consumer = consumer
+        if consumer is not None and self._buffer:
+            data = bytes(self._buffer)
+            self._buffer.clear()
+            consumer(data)
+
+    def _raise_pending(self) -> None:
+        exc = self._consumer_exc
+        if exc is not None:
+            self._consumer_exc = None
+            raise exc
+        if self._closed_exc is not None:
+            raise self._closed_exc
+
+    async def _wait(self, timeout: float | None) -> None:
+        """Until bytes arrive, the port ends or ``timeout`` s pass. A read that comes back with
+        bytes leaves its timer pending: the next read moves the deadline on instead of making
+        a timer (and a task, as asyncio.wait_for would) for every few bytes."""
+        loop = asyncio.get_running_loop()
+        waiter = self._waiter = loop.create_future()
+        if timeout is not None:
+            self._deadline = loop.time() + timeout
+            if self._timer is not None and self._timer.when() > self._deadline:
+                self._timer.cancel()  # a shorter timeout than the last read's
+                self._timer = None
+            if self._timer is None:
+                self._timer = loop.call_at(self._deadline, self._on_timer)
+        elif self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        try:
+            await waiter
+        finally:
+            self._waiter = None
 
     def discard_input(self) -> int:
         """Drop bytes that arrived but were not read yet (stale replies); return how many."""
@@ -165,6 +234,9 @@ class SerialLink:
     def close(self) -> None:
         """Start closing the port. The fd (and its exclusive lock) is released a little later,
         in pyserial-asyncio-fast's executor: use :meth:`aclose` to reopen the port at once."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
         transport, self._closing_transport = self._transport, self._transport
         if transport is not None:
             transport.close()

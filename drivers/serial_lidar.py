@@ -89,6 +89,8 @@ class SerialLidarDriver:
         self._done = asyncio.Event()
         self._rate = RateEstimator()
         self._stalled = False
+        self._last_valid = 0.0  # loop time of the last valid packet (or of the opening)
+        self._loop_time: Callable[[], float] = time.monotonic  # the serving loop's clock
         self._stats: dict[str, Any] = {
             "connects": 0,
             "reconnects": 0,
@@ -204,29 +206,34 @@ class SerialLidarDriver:
             scans += self.assembler.add(packet, t)
         return packets, scans
 
+    def _on_bytes(self, data: bytes) -> None:
+        """The link's consumer: parse and deliver bytes in the transport's callback, as they
+        arrive (one event-loop turn per chunk, no task woken for it)."""
+        packets, scans = self._feed(data, self.clock())
+        if packets:
+            self._last_valid = self._loop_time()
+        self._deliver(scans)
+
     async def _serve(self, link: SerialLink) -> None:
         self._link = link
         self._reset_stream()
         self._rate.start()
         self._stalled = False
         loop = asyncio.get_running_loop()
-        last_valid = loop.time()
+        self._loop_time = loop.time
+        self._last_valid = loop.time()
         try:
             self._on_open()
+            link.set_consumer(self._on_bytes)
             while not self._stop.is_set():
-                data = await link.read(self.read_timeout_s)
+                await link.read(self.read_timeout_s)  # the stall watch: bytes go to _on_bytes
                 now = loop.time()
-                if data:
-                    packets, scans = self._feed(data, self.clock())
-                    if packets:
-                        last_valid = now
-                    self._deliver(scans)
                 self._update_stall()
-                if now - last_valid > self.stall_timeout_s:
+                if now - self._last_valid > self.stall_timeout_s:
                     self._stats["stalls"] += 1
                     self._deliver(self._flush())
                     self._on_stall()
-                    last_valid = now
+                    self._last_valid = now
         except SerialLinkError as exc:
             self._note_error(exc)
         finally:
@@ -234,6 +241,7 @@ class SerialLidarDriver:
             if link.is_open:
                 with contextlib.suppress(Exception):
                     self._on_stopping()
+            link.set_consumer(None)
             await link.aclose()  # the fd is released before we reopen or return
             self._bytes_in += link.counters.bytes_in
             self._link = None

@@ -198,21 +198,22 @@ class LDS01Codec(ByteStreamCodec[LDS01Packet]):
                 continue
             if len(buf) < PACKET_SIZE:
                 return None
-            verdict = self._judge(buf)
+            expected = checksum_a(buf)
+            verdict = self._judge(buf, expected)
             if verdict is None:
                 return None
             if not verdict:
                 c.garbage_bytes += 1  # a false start: skip the 0xFA only, resync inside
                 del buf[:1]
                 continue
-            raw = bytes(buf[:PACKET_SIZE])
+            v = _LAYOUT.unpack_from(buf)
             del buf[:PACKET_SIZE]
-            return self._decode(raw)
+            return self._decode(v, expected)
 
-    def _judge(self, buf: bytearray) -> bool | None:
-        """True = take the candidate at buf[0], False = skip it, None = need one more byte."""
+    def _judge(self, buf: bytearray, expected: int) -> bool | None:
+        """True = take the candidate at buf[0] (whose checksum (a) is ``expected``), False =
+        skip it, None = need one more byte."""
         if self.checksum != "off":
-            expected = checksum_a(buf)
             if buf[40] == expected and buf[41] == expected:
                 return True
             if self.checksum == "strict":
@@ -226,16 +227,21 @@ class LDS01Codec(ByteStreamCodec[LDS01Packet]):
             self.counters.checksum_errors += 1
         return aligned
 
-    def _decode(self, raw: bytes) -> LDS01Packet:
-        v = _LAYOUT.unpack(raw)
-        expected = checksum_a(raw)
+    def _decode(self, v: tuple[int, ...], expected: int) -> LDS01Packet:
         self.counters.packets += 1
-        return LDS01Packet(
-            index=v[1] - INDEX_BASE,
-            speed=v[2],
-            intensities=v[3:21:3],
-            ranges_mm=v[4:21:3],
-            reserved=v[5:21:3],
-            checksum=(v[21], v[22]),
-            checksum_ok=v[21] == expected and v[22] == expected,
-        )
+        # the fields of a decoded packet are in range by their struct layout: the packet is
+        # built without the constructor's checks (a dataclass __init__ and __post_init__ cost
+        # more than the rest of the decoding, 300 packets a second)
+        packet = _new_packet(LDS01Packet)
+        _set(packet, "index", v[1] - INDEX_BASE)
+        _set(packet, "speed", v[2])
+        _set(packet, "intensities", v[3:21:3])
+        _set(packet, "ranges_mm", v[4:21:3])
+        _set(packet, "reserved", v[5:21:3])
+        _set(packet, "checksum", (v[21], v[22]))
+        _set(packet, "checksum_ok", v[21] == expected and v[22] == expected)
+        return packet
+
+
+_new_packet = object.__new__
+_set = object.__setattr__
