@@ -24,7 +24,9 @@ first N at which some robot fell below 4.5 Hz. The N = 1 row is the baseline of 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
+import math
 import os
 import re
 import signal
@@ -66,7 +68,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 class PoseCounter:
-    """This script's client of the router: arrival times and latencies per robot."""
+    """This script's client of the router: arrival times, latencies, poses and true poses
+    (``NS/sim/ground_truth``) per robot."""
 
     def __init__(self, endpoint: str) -> None:
         doc = {
@@ -77,21 +80,53 @@ class PoseCounter:
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(doc)))
         self.lock = threading.Lock()
         self.arrivals: dict[str, list[tuple[float, float]]] = {}  # ns -> (monotonic, latency s)
-        self.sub = self.session.declare_subscriber("*/pose", self._on)
+        self.poses: dict[str, list[tuple[float, float, float, float]]] = {}  # t, stamp, x, y
+        self.truths: dict[str, list[tuple[float, float, float]]] = {}  # stamp, x, y
+        self.subs = [
+            self.session.declare_subscriber("*/pose", self._on),
+            self.session.declare_subscriber("*/sim/ground_truth", self._on_truth),
+        ]
 
     def _on(self, sample: zenoh.Sample) -> None:
         now_wall, now = time.time(), time.monotonic()
         ns = str(sample.key_expr).rsplit("/", 1)[0]
-        stamp = json.loads(sample.payload.to_bytes())["stamp"]
+        doc = json.loads(sample.payload.to_bytes())
+        stamp = doc["stamp"]
         with self.lock:
             self.arrivals.setdefault(ns, []).append((now, now_wall - stamp - HALF_REVOLUTION_S))
+            self.poses.setdefault(ns, []).append((now, stamp, doc["x"], doc["y"]))
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:
+        ns = str(sample.key_expr).removesuffix("/sim/ground_truth")
+        doc = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.truths.setdefault(ns, []).append((doc["stamp"], doc["x"], doc["y"]))
 
     def since(self, t0: float) -> dict[str, list[float]]:
         with self.lock:
             return {ns: [lat for t, lat in v if t >= t0] for ns, v in self.arrivals.items()}
 
+    def errors(self, t0: float) -> list[float]:
+        """Position error (m) of every pose that arrived since t0, against the truth
+        interpolated at the pose's stamp (poses with no truth on both sides left out)."""
+        with self.lock:
+            poses = {ns: [p for p in v if p[0] >= t0] for ns, v in self.poses.items()}
+            truths = {ns: sorted(v) for ns, v in self.truths.items()}
+        out = []
+        for ns, got in poses.items():
+            truth = truths.get(ns, [])
+            stamps = [t[0] for t in truth]
+            for _, stamp, x, y in got:
+                i = bisect.bisect_left(stamps, stamp)
+                if 0 < i < len(truth):
+                    (s0, x0, y0), (s1, x1, y1) = truth[i - 1], truth[i]
+                    f = (stamp - s0) / (s1 - s0) if s1 > s0 else 0.0
+                    out.append(math.hypot(x - (x0 + f * (x1 - x0)), y - (y0 + f * (y1 - y0))))
+        return out
+
     def close(self) -> None:
-        self.sub.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
         self.session.close()
 
 
@@ -106,6 +141,8 @@ class Row:
     router_cpu: float
     p50_ms: float
     p99_ms: float
+    err_rms_cm: float  # position error of every pose against the truth at its stamp
+    err_max_cm: float
 
 
 def _start_processes(
@@ -196,7 +233,9 @@ def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
             time.sleep(window)
             elapsed = time.monotonic() - t0
             cpu = {c.p.pid: 100 * (cpu_seconds(c.p.pid) - cpu0[c.p.pid]) / elapsed for c in watched}
+            time.sleep(0.5)  # the truths after the last poses' stamps
             lat = counter.since(t0)
+            errors = counter.errors(t0)
         finally:
             counter.close()
     rates = [len(lat.get(f"tb3_{i}", [])) / elapsed for i in range(1, n + 1)]
@@ -211,6 +250,8 @@ def measure(mode: str, n: int, window: float, particles: str | None) -> Row:
         cpu[router.p.pid],
         1000 * _pct(every, 50),
         1000 * _pct(every, 99),
+        100 * math.sqrt(statistics.fmean(e * e for e in errors)) if errors else math.nan,
+        100 * max(errors, default=math.nan),
     )
 
 
@@ -297,10 +338,11 @@ def main() -> None:
         key_bytes(args.window)
         return
     print(
-        "| mode | N | pose rate min / median (Hz) | bridge CPU per robot | emulator CPU per robot "
+        "| mode | N | pose rate min / median (Hz) | position error RMS / max (cm) "
+        "| bridge CPU per robot | emulator CPU per robot "
         "| router CPU | latency to the router's subscriber p50 / p99 (ms) | load |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for mode in args.modes.split(","):
         first_below: int | None = None
         for n in (int(v) for v in args.robots.split(",")):
@@ -311,7 +353,8 @@ def main() -> None:
                 break
             emu = "in the sim process" if r.emulator_cpu is None else f"{r.emulator_cpu:.1f} %"
             print(
-                f"| {mode} | {n} | {r.rate_min:.2f} / {r.rate_median:.2f} | {r.bridge_cpu:.1f} % "
+                f"| {mode} | {n} | {r.rate_min:.2f} / {r.rate_median:.2f} "
+                f"| {r.err_rms_cm:.1f} / {r.err_max_cm:.1f} | {r.bridge_cpu:.1f} % "
                 f"| {emu} | {r.router_cpu:.1f} % | {r.p50_ms:.0f} / {r.p99_ms:.0f} "
                 f"| {os.getloadavg()[0]:.1f} |",
                 flush=True,
