@@ -26,7 +26,7 @@ import zenoh
 from bridge.config import BridgeConfig
 from bridge.fleet.arguments import DEFAULT_ROUTER_LISTEN
 from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session, zenoh_config
-from bridge.service.app import EXIT_USAGE, StatusPrinter, install_signal_handlers
+from bridge.service.console import EXIT_USAGE, StatusPrinter, install_signal_handlers
 from bridge.view.feed import ALIVE_SUFFIX
 
 __all__ = ["RobotRegistry", "main", "router_config"]

@@ -30,7 +30,7 @@ import zenoh
 
 from bridge.config import BridgeConfig
 from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
-from bridge.service.app import EXIT_USAGE, StatusPrinter, install_signal_handlers
+from bridge.service.console import EXIT_USAGE, StatusPrinter, install_signal_handlers
 from bridge.view.feed import ALIVE_SUFFIX
 
 __all__ = ["FleetTable", "RobotRow", "main", "table_text"]

@@ -15,20 +15,26 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import os
-import signal
 import sys
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any
 
 import zenoh
 
 from bridge.config import BridgeConfig, InitialPose
 from bridge.net.payloads import InitialPoseCommand
 from bridge.net.zenoh_io import ZenohSetupError, close_session, open_session
+from bridge.service.console import (
+    EXIT_DEVICE,
+    EXIT_FAILURE,
+    EXIT_USAGE,
+    FORCED_EXIT,
+    StatusPrinter,
+    install_signal_handlers,
+)
 from bridge.service.core import FATAL_DEVICE_ERRORS, BridgeService
 from bridge.service.supervisor import NamedTask
 from bridge.view.hub import ViewError, ViewHub, start_views
@@ -47,31 +53,6 @@ __all__ = [
     "run_bridge",
     "run_command",
 ]
-
-EXIT_FAILURE = 1  # a task failed (a bug): logged, then the same ordered shutdown
-EXIT_USAGE = 2  # bad configuration, map, Zenoh setup
-EXIT_DEVICE = 3  # the wrong device or firmware on a port
-FORCED_EXIT = 130  # second Ctrl-C
-
-
-def install_signal_handlers(
-    stop: asyncio.Event, on_first: Callable[[], None] | None = None
-) -> None:
-    """SIGINT/SIGTERM set ``stop``; a second one exits immediately (os._exit)."""
-    loop = asyncio.get_running_loop()
-    count = 0
-
-    def handler() -> None:
-        nonlocal count
-        count += 1
-        if count > 1:
-            os._exit(FORCED_EXIT)
-        if on_first is not None:
-            on_first()
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, handler)
 
 
 def load_grid(config: BridgeConfig) -> OccupancyGrid:
@@ -93,37 +74,6 @@ def initial_pose_command(
         return InitialPoseCommand(global_localization=True)
     x, y, yaw = value
     return InitialPoseCommand(x, y, yaw)
-
-
-class StatusPrinter:
-    """The live status line (rewritten in place on a terminal), or JSON lines with ``--json``."""
-
-    def __init__(self, json_lines: bool, stream: TextIO | None = None) -> None:
-        self.json_lines = json_lines
-        self.stream = stream or sys.stdout
-        self.tty = self.stream.isatty()
-        self._open_line = False
-
-    def show(self, text: str, doc: dict[str, Any]) -> None:
-        if self.json_lines:
-            self.stream.write(json.dumps(doc, separators=(",", ":"), default=str) + "\n")
-        elif self.tty:
-            self.stream.write("\r" + text[:200] + "\x1b[K")
-            self._open_line = True
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def message(self, text: str) -> None:
-        """A line of its own (not overwritten by the status line)."""
-        self.end_line()
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def end_line(self) -> None:
-        if self._open_line:
-            self.stream.write("\n")
-            self._open_line = False
 
 
 def fmt_ms(value: float | None) -> str:
