@@ -1,7 +1,7 @@
 """Asyncio serial link shared by every serial driver (OpenCR, XL430 via U2D2, LDS-01, LDS-02).
 
 A thin adapter over pyserial-asyncio-fast: bytes arrive into a buffer that the driver's
-codec consumes; opening errors are translated into the problems a user can act on
+codec consumes (or, with :meth:`SerialLink.set_consumer`, go straight to a callback); opening errors are translated into the problems a user can act on
 (port missing, permission denied, port busy), and a device that vanishes mid-run
 (USB unplugged, emulator killed) surfaces as :class:`PortClosedError` on the next read.
 
