@@ -1,6 +1,6 @@
 """Hostile Zenoh input against ``tb3-bridge sim``: every attack at once, with a quiet baseline.
 
-    .venv/bin/python benchmarks/hostile.py [--seconds 60]
+    .venv/bin/python benchmarks/hostile.py [--seconds 60] [--attacker-nice 19]
 
 Starts ``tb3-bridge sim --drive zenoh --ros2 bridge`` on a loopback endpoint, measures a quiet
 window of the same length (the baseline), then runs together: two peers flooding NS/cmd_vel at
@@ -59,6 +59,13 @@ def main() -> int:
     ap.add_argument(
         "--seconds", type=float, default=60.0, help="length of each window (default 60)"
     )
+    ap.add_argument(
+        "--attacker-nice",
+        type=int,
+        default=0,
+        help="scheduling priority of the attacking peers (default 0; 19: they get only the CPU "
+        "the sim leaves, as attackers on other machines would)",
+    )
     args = ap.parse_args()
     print(machine_line())
     print("command:", shlex.join([Path(sys.executable).name, *sys.argv]))
@@ -66,7 +73,7 @@ def main() -> int:
     try:
         sim.wait_ready()
         _print("baseline (no attack)", sim.attack([], args.seconds))
-        attacked = sim.attack(ALL, args.seconds)
+        attacked = sim.attack(ALL, args.seconds, nice=args.attacker_nice)
         _print("every attack at once", attacked)
         time.sleep(1.0)
         print(

@@ -150,14 +150,26 @@ class AttackedSim:
             time.sleep(0.1)
         raise AssertionError("no steady poses from the sim: " + self.sim.output(20))
 
-    def attack(self, kinds: list[str], seconds: float) -> Window:
-        """Run one peer process per entry of ``kinds`` (repeat a kind for two peers)."""
+    def attack(self, kinds: list[str], seconds: float, nice: int = 0) -> Window:
+        """Run one peer process per entry of ``kinds`` (repeat a kind for two peers), each at
+        scheduling priority ``nice`` (19: the attackers take only the CPU the bridge leaves,
+        as peers on other machines would)."""
         t0, wall0 = time.monotonic(), time.time()
         rss0 = rss_mb(self.sim.pid)
         inbound0 = self._inbound()
         peers = [
             subprocess.Popen(
-                [sys.executable, "-m", "tests.hostile_peers", k, self.endpoint, str(seconds)],
+                [
+                    "nice",
+                    "-n",
+                    str(nice),
+                    sys.executable,
+                    "-m",
+                    "tests.hostile_peers",
+                    k,
+                    self.endpoint,
+                    str(seconds),
+                ],
                 cwd=ROOT,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
