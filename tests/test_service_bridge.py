@@ -157,8 +157,13 @@ async def test_a_pose_per_scan_status_latency_and_ordered_shutdown(tmp_path: Pat
         # ordered shutdown: motors at zero (as turtlebot3_node does), the lidar told 'e'
         assert opencr.cmd_velocity == (0.0, 0.0)
         assert lidar.commands["stop"] >= 1 and not lidar.streaming
-        alive = list(r.client.session.liveliness().get("tb3/alive/**", timeout=1.0))
-        assert [x for x in alive if x.ok is not None] == []  # the bridge's token is gone
+        # the bridge's token is gone: its undeclaration reaches the other session asynchronously
+        # (a liveliness query right after the shutdown may still find it on a loaded machine)
+        def token_gone() -> bool:
+            alive = r.client.session.liveliness().get("tb3/alive/**", timeout=1.0)
+            return not [x for x in alive if x.ok is not None]
+
+        await wait_for(token_gone, timeout=10, what="the bridge's liveliness token to go")
 
 
 def _rejected(status: dict[str, Any] | None) -> int:
