@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from firmware_sim import lidar_kernels as kernels
-from firmware_sim.grid_world import as_rays, rays_f64, times_f64
+from firmware_sim.grid_world import rays_f64, times_f64
 from firmware_sim.robot import Pose2D, SimRobot
 
 __all__ = ["FOOTPRINTS", "POSE_SLOT_S", "FleetView", "FleetWorld", "Footprint", "RobotBody"]
@@ -178,13 +178,13 @@ class FleetWorld:
     ) -> np.ndarray:
         """:meth:`raycast` by whole-array numpy passes, the base world's ``raycast_numpy``
         when it has one (the emulator's caster before the compiled one; the reference)."""
-        x, y, a = _rays(ox, oy, angles)
+        x, y, a = rays_f64(ox, oy, angles)
         base = getattr(self.base, "raycast_numpy", self.base.raycast)
         out = np.asarray(base(x, y, a, max_range, t), dtype=np.float64)
         others = self._others(exclude)
         if t is None or len(others) == 0:
             return out
-        times = _times(t, x.shape)
+        times = times_f64(t, x.shape[0])
         boxes = self._boxes_for(times)[:, others]  # (N or 1, M, 4)
         dx, dy = np.cos(a), np.sin(a)
         near = _near_rays(x, y, dx, dy, boxes, self._radius[others])
@@ -283,27 +283,6 @@ class FleetView:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.fleet.base, name)
-
-
-def _rays(ox, oy, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """as_rays, skipped for three (N,) float arrays already (what the lidars pass)."""
-    if (
-        isinstance(ox, np.ndarray)
-        and isinstance(oy, np.ndarray)
-        and isinstance(angles, np.ndarray)
-        and ox.ndim == 1
-        and ox.shape == oy.shape == angles.shape
-        and ox.dtype == oy.dtype == angles.dtype == np.float64
-    ):
-        return ox, oy, angles
-    return as_rays(ox, oy, angles)
-
-
-def _times(t: np.ndarray | float, shape: tuple[int, ...]) -> np.ndarray:
-    """One time per ray, (N,)."""
-    if isinstance(t, np.ndarray) and t.shape == shape and t.dtype == np.float64:
-        return t
-    return np.broadcast_to(np.asarray(t, dtype=np.float64), shape).ravel()
 
 
 def _near_rays(ox, oy, dx, dy, boxes: np.ndarray, radius) -> np.ndarray:
